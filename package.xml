@@ -1,0 +1,27 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>prr_dynamics_ros</name>
+  <version>0.1.0</version>
+  <description>
+    Inverse dynamics (recursive Newton-Euler) of a PRR robot arm and other serial
+    chains, live from sensor_msgs/JointState and offline from rosbag2 bags: joint
+    torques and their inertia, Coriolis/centrifugal and gravity terms, and the mass matrix.
+  </description>
+  <maintainer email="maintainers@prr-dynamics.example.org">prr_dynamics_ros maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+
+  <test_depend>ament_flake8</test_depend>
+  <test_depend>ament_pep257</test_depend>
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,117 @@
+"""Description of a serial kinematic chain: joints, links and fixed transforms.
+
+This is the structure every robot is loaded into (the PRR of the report from
+its parameters, URDF robots by the URDF loader).  Conventions:
+
+* Frame ``i`` is attached to link ``i``; frame 0 is the fixed base.
+* Joint ``i`` moves link ``i`` relative to link ``i - 1``.  Its pose is
+  ``T_{i-1,i}(q_i) = origin_i · motion(axis_i, q_i) · tip_i``: ``origin`` is
+  the fixed transform from frame ``i - 1`` to the joint frame (URDF's
+  ``<origin>``), ``motion`` rotates about or slides along the unit ``axis``
+  (in the joint frame) by ``q_i``, and ``tip`` is the fixed transform from the
+  moved joint frame to frame ``i`` (identity for URDF; Siciliano's frames at
+  the distal end of each link use it).
+* A link's centre of mass and inertia tensor (about the centre of mass) are
+  expressed in the link's own frame.  Units are SI: m, kg, kg·m², rad.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+JointType = Literal['revolute', 'prismatic']
+
+
+@dataclass(frozen=True)
+class Transform:
+    """Rigid transform: ``rotation`` (3×3) and ``translation`` (3,) in metres."""
+
+    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    translation: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, 'rotation', _readonly(self.rotation, (3, 3)))
+        object.__setattr__(self, 'translation', _readonly(self.translation, (3,)))
+
+    def __matmul__(self, other: 'Transform') -> 'Transform':
+        """Compose: ``(self @ other)`` maps ``other``'s frame into ``self``'s parent."""
+        return Transform(self.rotation @ other.rotation,
+                         self.rotation @ other.translation + self.translation)
+
+
+@dataclass(frozen=True)
+class Link:
+    """Inertial properties of a link, in the link's own frame."""
+
+    mass: float
+    com: np.ndarray
+    inertia: np.ndarray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, 'mass', float(self.mass))
+        object.__setattr__(self, 'com', _readonly(self.com, (3,)))
+        object.__setattr__(self, 'inertia', _readonly(self.inertia, (3, 3)))
+
+
+@dataclass(frozen=True)
+class Joint:
+    """A one-degree-of-freedom joint and the link it moves.
+
+    ``damping`` is the viscous friction coefficient (N·s/m or N·m·s/rad) and
+    ``friction`` the Coulomb friction force or torque (N or N·m), as in URDF's
+    ``<dynamics>``; ``lower`` and ``upper`` are the position limits, reported
+    and not enforced.
+    """
+
+    name: str
+    type: JointType
+    axis: np.ndarray
+    link: Link
+    origin: Transform = field(default_factory=Transform)
+    tip: Transform = field(default_factory=Transform)
+    damping: float = 0.0
+    friction: float = 0.0
+    lower: float = -np.inf
+    upper: float = np.inf
+
+    def __post_init__(self) -> None:
+        if self.type not in ('revolute', 'prismatic'):
+            raise ValueError(f'joint {self.name!r}: unsupported type {self.type!r}')
+        axis = np.asarray(self.axis, dtype=float)
+        norm = float(np.linalg.norm(axis)) if axis.shape == (3,) else 0.0
+        if not np.isfinite(norm) or norm == 0.0:
+            raise ValueError(f'joint {self.name!r}: axis must be a non-zero 3-vector')
+        object.__setattr__(self, 'axis', _readonly(axis / norm, (3,)))
+
+
+@dataclass(frozen=True)
+class SerialChain:
+    """A fixed-base serial chain with gravity given in the base frame (m/s²)."""
+
+    joints: tuple[Joint, ...]
+    gravity: np.ndarray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, 'joints', tuple(self.joints))
+        object.__setattr__(self, 'gravity', _readonly(self.gravity, (3,)))
+
+    @property
+    def dof(self) -> int:
+        """Number of joints."""
+        return len(self.joints)
+
+    @property
+    def joint_names(self) -> list[str]:
+        """Joint names in chain order."""
+        return [joint.name for joint in self.joints]
+
+
+def _readonly(value: object, shape: tuple[int, ...]) -> np.ndarray:
+    array = np.array(value, dtype=float)
+    if array.shape != shape:
+        raise ValueError(f'expected shape {shape}, got {array.shape}')
+    array.setflags(write=False)
+    return array

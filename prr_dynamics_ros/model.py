@@ -1,0 +1,238 @@
+"""The PRR robot: its parameters, their validation, and the model built from them.
+
+Parameters come from a ROS 2 params file (``config/prr.yaml``) in the form
+``inverse_dynamics: ros__parameters: {...}``; nested keys are flattened to
+the dotted names ROS uses (``link2.mass``), so the node and the offline tools
+read the same file and report the same names.  ``doc/model.md`` describes the
+frames and the gravity direction.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import yaml
+
+from .chain import Joint, Link, SerialChain, Transform
+from .rnea import Dynamics, InverseDynamics
+
+PACKAGE = 'prr_dynamics_ros'
+NODE_NAME = 'inverse_dynamics'
+LINKS = ('link1', 'link2', 'link3')
+#: Orientation of frame 1 in frame 0: the prismatic axis z0 is y1.
+R_1_0 = np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]])
+
+#: Robot parameters and what each must be.
+ROBOT_PARAMETERS = (
+    'joint_names', 'gravity', 'friction.viscous', 'friction.coulomb',
+    *(f'{link}.{key}' for link in LINKS
+      for key in ('length', 'com_distance', 'mass', 'inertia')),
+)
+#: Other parameters a params file for the node may hold; the offline tools
+#: accept and ignore them.  The node adds its own settings here.
+NODE_PARAMETERS: set[str] = {'use_sim_time'}
+
+
+class ConfigError(ValueError):
+    """A robot parameter is missing, unknown or has an invalid value."""
+
+
+def default_config_path() -> Path:
+    """Return ``config/prr.yaml``: in the source tree, else the installed share dir."""
+    source = Path(__file__).resolve().parent.parent / 'config' / 'prr.yaml'
+    if source.is_file():
+        return source
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        return Path(get_package_share_directory(PACKAGE)) / 'config' / 'prr.yaml'
+    except (ImportError, LookupError) as error:
+        raise ConfigError(f'cannot find the default config/prr.yaml: {error}') from None
+
+
+def read_parameters(path: str | os.PathLike) -> dict[str, Any]:
+    """Read the ``inverse_dynamics`` (or ``/**``) section of a ROS 2 params file.
+
+    Returns the parameters flattened to dotted names.  Raises
+    :class:`ConfigError` for an unreadable file or a file of another form.
+    """
+    try:
+        with open(path, encoding='utf-8') as stream:
+            document = yaml.safe_load(stream)
+    except OSError as error:
+        raise ConfigError(f'cannot read config {os.fspath(path)!r}: {error.strerror}') from None
+    except yaml.YAMLError as error:
+        raise ConfigError(f'config {os.fspath(path)!r} is not valid YAML: {error}') from None
+    if not isinstance(document, dict):
+        raise ConfigError(f'config {os.fspath(path)!r} must be a ROS 2 params file '
+                          f'({NODE_NAME}: ros__parameters: ...)')
+    for key in (NODE_NAME, f'/{NODE_NAME}', '/**'):
+        section = document.get(key)
+        if isinstance(section, dict) and isinstance(section.get('ros__parameters'), dict):
+            return flatten(section['ros__parameters'])
+    raise ConfigError(f'config {os.fspath(path)!r} has no "{NODE_NAME}: ros__parameters:" '
+                      f'section (found: {", ".join(map(str, document)) or "nothing"})')
+
+
+def flatten(tree: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
+    """Flatten nested mappings to ROS-style dotted parameter names."""
+    flat: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f'{prefix}{key}'
+        if isinstance(value, Mapping):
+            flat.update(flatten(value, f'{name}.'))
+        else:
+            flat[name] = value
+    return flat
+
+
+def _number(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f'{name} must be a number, got {value!r}')
+    if not math.isfinite(value):
+        raise ConfigError(f'{name} must be finite, got {value!r}')
+    return float(value)
+
+
+def _numbers(name: str, value: Any, count: int) -> np.ndarray:
+    if not isinstance(value, (list, tuple)) or len(value) != count:
+        raise ConfigError(f'{name} must be a list of {count} numbers, got {value!r}')
+    return np.array([_number(f'{name}[{i}]', v) for i, v in enumerate(value)])
+
+
+def _at_least(name: str, value: Any, low: float, strict: bool) -> float:
+    number = _number(name, value)
+    if number < low or (strict and number == low):
+        raise ConfigError(f'{name} must be {">" if strict else ">="} {low:g}, got {value!r}')
+    return number
+
+
+def _inertia(name: str, value: Any) -> np.ndarray:
+    """An inertia tensor from one number (isotropic), 6 (URDF order) or 9 values."""
+    if isinstance(value, (list, tuple)) and len(value) == 6:
+        xx, xy, xz, yy, yz, zz = _numbers(name, value, 6)
+        tensor = np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
+    elif isinstance(value, (list, tuple)) and len(value) == 9:
+        tensor = _numbers(name, value, 9).reshape(3, 3)
+        if not np.allclose(tensor, tensor.T, rtol=0.0, atol=1e-12 * np.abs(tensor).max()):
+            raise ConfigError(f'{name} must be symmetric, got {value!r}')
+    elif isinstance(value, (list, tuple)):
+        raise ConfigError(f'{name} must be one number, 6 values [ixx, ixy, ixz, iyy, iyz, izz] '
+                          f'or 9 values (row-major), got {value!r}')
+    else:
+        tensor = _number(name, value) * np.eye(3)
+    if np.linalg.eigvalsh(tensor).min() <= 0.0:
+        raise ConfigError(f'{name} must be positive definite, got {value!r}')
+    return tensor
+
+
+def _joint_names(value: Any) -> list[str]:
+    name = 'joint_names'
+    if (not isinstance(value, (list, tuple)) or len(value) != len(LINKS)
+            or not all(isinstance(v, str) and v.strip() for v in value)):
+        raise ConfigError(f'{name} must be {len(LINKS)} non-empty strings, got {value!r}')
+    if len(set(value)) != len(value):
+        raise ConfigError(f'{name} must be distinct, got {value!r}')
+    return list(value)
+
+
+def validate_parameters(parameters: Mapping[str, Any]) -> dict[str, Any]:
+    """Check every robot parameter; return them converted (arrays, floats).
+
+    Raises :class:`ConfigError` naming the first bad parameter and its value.
+    Parameters in :data:`NODE_PARAMETERS` are accepted and left out.
+    """
+    unknown = sorted(set(parameters) - set(ROBOT_PARAMETERS) - NODE_PARAMETERS)
+    if unknown:
+        raise ConfigError(f'unknown parameter {unknown[0]!r} '
+                          f'(robot parameters: {", ".join(ROBOT_PARAMETERS)})')
+    missing = [name for name in ROBOT_PARAMETERS if name not in parameters]
+    if missing:
+        raise ConfigError(f'missing parameter {missing[0]!r}')
+    checked: dict[str, Any] = {'joint_names': _joint_names(parameters['joint_names'])}
+    checked['gravity'] = _numbers('gravity', parameters['gravity'], 3)
+    for kind in ('viscous', 'coulomb'):
+        name = f'friction.{kind}'
+        values = _numbers(name, parameters[name], len(LINKS))
+        for i, v in enumerate(values):
+            _at_least(f'{name}[{i}]', v, 0.0, strict=False)
+        checked[name] = values
+    for link in LINKS:
+        for key in ('length', 'com_distance'):
+            name = f'{link}.{key}'
+            checked[name] = _at_least(name, parameters[name], 0.0, strict=False)
+        checked[f'{link}.mass'] = _at_least(f'{link}.mass', parameters[f'{link}.mass'],
+                                            0.0, strict=True)
+        checked[f'{link}.inertia'] = _inertia(f'{link}.inertia', parameters[f'{link}.inertia'])
+    return checked
+
+
+def prr_chain(parameters: Mapping[str, Any]) -> SerialChain:
+    """Build the PRR serial chain in Siciliano's frames from validated parameters.
+
+    Frame i sits at the distal end of link i; each centre of mass lies
+    ``com_distance`` from the link's proximal joint.  ``link1.length`` (a1)
+    does not enter the dynamics: link 1 only translates.
+    """
+    p = parameters
+    names = p['joint_names']
+    viscous, coulomb = p['friction.viscous'], p['friction.coulomb']
+    joints = [Joint(
+        name=names[0], type='prismatic', axis=[0.0, 0.0, 1.0],
+        tip=Transform(R_1_0, [0.0, 0.0, 0.0]),
+        link=Link(p['link1.mass'], [0.0, -p['link1.com_distance'], 0.0], p['link1.inertia']),
+        damping=viscous[0], friction=coulomb[0])]
+    for i, link in enumerate(LINKS[1:], start=1):
+        length = p[f'{link}.length']
+        joints.append(Joint(
+            name=names[i], type='revolute', axis=[0.0, 0.0, 1.0],
+            tip=Transform(np.eye(3), [length, 0.0, 0.0]),
+            link=Link(p[f'{link}.mass'], [p[f'{link}.com_distance'] - length, 0.0, 0.0],
+                      p[f'{link}.inertia']),
+            damping=viscous[i], friction=coulomb[i]))
+    return SerialChain(joints, p['gravity'])
+
+
+class RobotModel:
+    """A robot ready for inverse dynamics: its chain and the compiled RNEA."""
+
+    def __init__(self, chain: SerialChain) -> None:
+        self.chain = chain
+        self._dynamics = InverseDynamics(chain)
+
+    @property
+    def joint_names(self) -> list[str]:
+        """Joint names in the order of q, q̇, q̈ and every output."""
+        return self.chain.joint_names
+
+    @property
+    def dof(self) -> int:
+        """Number of joints."""
+        return self.chain.dof
+
+    def inverse_dynamics(self, q, qd, qdd) -> Dynamics:
+        """τ = B(q)q̈ + C(q, q̇)q̇ + G(q) + friction, and each term (see :class:`Dynamics`).
+
+        ``q``, ``qd``, ``qdd``: shape (n,) for one sample or (N, n) for a batch,
+        in joint order (for the PRR [d1, θ2, θ3]: m, rad; m/s, rad/s; m/s², rad/s²).
+        """
+        return self._dynamics(q, qd, qdd)
+
+
+def load_robot(config: str | os.PathLike | Mapping[str, Any] | None = None) -> RobotModel:
+    """Load the PRR model from a params file, a parameter mapping, or the defaults.
+
+    ``config`` is a path to a ROS 2 params file, a mapping of (nested or
+    dotted) parameters, or ``None`` for the package's ``config/prr.yaml``.
+    Raises :class:`ConfigError` for any invalid parameter.
+    """
+    if config is None:
+        config = default_config_path()
+    if isinstance(config, Mapping):
+        parameters = flatten(config)
+    else:
+        parameters = read_parameters(config)
+    return RobotModel(prr_chain(validate_parameters(parameters)))

@@ -1,0 +1,270 @@
+"""Recursive Newton-Euler inverse dynamics and the B/C/G breakdown, over batches.
+
+The recursion is Siciliano's (*Robotics: Modelling, Planning and Control*,
+section 7.5): a forward pass of the angular velocity ω_i, angular acceleration
+ω̇_i, origin acceleration p̈_i and centre-of-mass acceleration p̈_Ci of each
+link, in the link's own frame, starting from p̈_0 = −g_0; then a backward pass
+of the force f_i and moment exerted on link i by link i−1, and τ_i, the
+projection on the joint axis z_{i−1}.  Moments are carried about the link
+origin O_i and shifted to the joint axis for τ_i; with Siciliano's frames
+(the joint axis through O_{i−1}) this is his μ_i exactly.  The general
+``origin · motion · tip`` joint of :mod:`.chain` also covers URDF robots.
+
+The breakdown τ = B(q)·q̈ + C(q, q̇)·q̇ + G(q) (+ friction) comes from further
+passes of the same recursion: G = RNEA(q, 0, 0) with gravity, C·q̇ = RNEA(q,
+q̇, 0) without gravity, and column j of B = RNEA(q, 0, e_j) without gravity.
+τ itself is one full pass, so τ − (B·q̈ + C·q̇ + G) is a real consistency check.
+
+The recursion is written once over scalars and traced (:mod:`.tracing`) into
+straight-line code per robot, which runs on floats for one sample and on
+numpy arrays, chunk by chunk, for a batch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from . import tracing
+from .chain import Joint, SerialChain
+from .tracing import Scalar
+
+Vec = tuple[Scalar, Scalar, Scalar]
+Mat = tuple[Vec, Vec, Vec]
+
+#: Samples per chunk in batch evaluation; bounds memory whatever the batch size.
+CHUNK = 8192
+
+
+@dataclass(frozen=True)
+class Dynamics:
+    """Joint-space inverse dynamics: τ and its terms, in joint order.
+
+    Forces are in N (prismatic joints), torques in N·m (revolute joints).
+    Each vector field has shape (n,) for one sample, (N, n) for a batch;
+    ``mass_matrix`` is (n, n) or (N, n, n) in kg, kg·m or kg·m².
+    """
+
+    torque: np.ndarray
+    inertia: np.ndarray
+    coriolis: np.ndarray
+    gravity: np.ndarray
+    friction: np.ndarray
+    mass_matrix: np.ndarray
+
+    #: Names of the per-joint terms, as used on topics, in files and plots.
+    TERMS = ('torque', 'inertia', 'coriolis', 'gravity', 'friction')
+
+
+def _cross(a: Vec, b: Vec) -> Vec:
+    return (a[1] * b[2] - a[2] * b[1],
+            a[2] * b[0] - a[0] * b[2],
+            a[0] * b[1] - a[1] * b[0])
+
+
+def _plus(*vectors: Vec) -> Vec:
+    x, y, z = vectors[0]
+    for v in vectors[1:]:
+        x, y, z = x + v[0], y + v[1], z + v[2]
+    return (x, y, z)
+
+
+def _scale(s: Scalar, v: Vec) -> Vec:
+    return (s * v[0], s * v[1], s * v[2])
+
+
+def _dot(a: Vec, b: Vec) -> Scalar:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _apply(m: Mat, v: Vec) -> Vec:
+    return tuple(_dot(row, v) for row in m)
+
+
+def _apply_t(m: Mat, v: Vec) -> Vec:
+    return tuple(m[0][j] * v[0] + m[1][j] * v[1] + m[2][j] * v[2] for j in range(3))
+
+
+def _consts(array: np.ndarray) -> tuple:
+    return tuple(_consts(row) for row in array) if array.ndim > 1 else tuple(map(float, array))
+
+
+def _rotation(joint: Joint, q: Scalar) -> Mat:
+    """R_i^{i−1}(q): orientation of frame i in frame i−1."""
+    fixed_r, tip_r = joint.origin.rotation, joint.tip.rotation
+    if joint.type == 'prismatic':
+        return _consts(fixed_r @ tip_r)
+    u = joint.axis
+    skew = np.array([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]])
+    along = fixed_r @ np.outer(u, u) @ tip_r
+    across = fixed_r @ (np.eye(3) - np.outer(u, u)) @ tip_r
+    turn = fixed_r @ skew @ tip_r
+    c, s = tracing.cos(q), tracing.sin(q)
+    return tuple(tuple(float(along[i, j]) + c * float(across[i, j]) + s * float(turn[i, j])
+                       for j in range(3)) for i in range(3))
+
+
+def rnea_recursion(chain: SerialChain, q: Sequence[Scalar], qd: Sequence[Scalar],
+                   qdd: Sequence[Scalar], gravity: Vec) -> list[Scalar]:
+    """Joint forces/torques τ of one Newton-Euler pass over scalars.
+
+    ``gravity`` is g_0 in the base frame (m/s²); pass zeros to leave it out.
+    Works on floats, numpy arrays or traced symbols alike.
+    """
+    omega: Vec = (0.0, 0.0, 0.0)
+    omega_dot: Vec = (0.0, 0.0, 0.0)
+    accel: Vec = tuple(-g for g in gravity)
+    frames = []
+    for joint, qi, qdi, qddi in zip(chain.joints, q, qd, qdd):
+        rot = _rotation(joint, qi)
+        z = _consts(joint.tip.rotation.T @ joint.axis)
+        tip_offset = _consts(joint.tip.rotation.T @ joint.tip.translation)
+        origin = _consts(joint.origin.translation)
+        if joint.type == 'revolute':
+            accel_joint = _plus(accel, _cross(omega_dot, origin),
+                                _cross(omega, _cross(omega, origin)))
+            omega_parent = _apply_t(rot, omega)
+            omega = _plus(omega_parent, _scale(qdi, z))
+            omega_dot = _plus(_apply_t(rot, omega_dot), _scale(qddi, z),
+                              _scale(qdi, _cross(omega_parent, z)))
+            offset = tip_offset
+            accel = _plus(_apply_t(rot, accel_joint), _cross(omega_dot, offset),
+                          _cross(omega, _cross(omega, offset)))
+            link_offset = _plus(_apply_t(rot, origin), tip_offset)
+        else:
+            omega = _apply_t(rot, omega)
+            omega_dot = _apply_t(rot, omega_dot)
+            offset = _plus(_apply_t(rot, origin), tip_offset, _scale(qi, z))
+            accel = _plus(_apply_t(rot, accel), _scale(qddi, z),
+                          _scale(2.0 * qdi, _cross(omega, z)),
+                          _cross(omega_dot, offset), _cross(omega, _cross(omega, offset)))
+            link_offset = offset
+        com = _consts(joint.link.com)
+        accel_com = _plus(accel, _cross(omega_dot, com), _cross(omega, _cross(omega, com)))
+        frames.append((joint, rot, z, offset, link_offset, com, omega, omega_dot, accel_com))
+
+    tau: list[Scalar] = [0.0] * len(frames)
+    force: Vec = (0.0, 0.0, 0.0)
+    moment: Vec = (0.0, 0.0, 0.0)
+    child_rot: Mat | None = None
+    child_offset: Vec = (0.0, 0.0, 0.0)
+    for i in reversed(range(len(frames))):
+        joint, rot, z, offset, link_offset, com, omega, omega_dot, accel_com = frames[i]
+        inertia = _consts(joint.link.inertia)
+        newton = _scale(joint.link.mass, accel_com)
+        if child_rot is None:
+            child_force, child_moment = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+        else:
+            child_force, child_moment = _apply(child_rot, force), _apply(child_rot, moment)
+        force = _plus(child_force, newton)
+        moment = _plus(_apply(inertia, omega_dot), _cross(omega, _apply(inertia, omega)),
+                       _cross(com, newton), child_moment,
+                       _cross(_apply(child_rot, child_offset) if child_rot else child_offset,
+                              child_force))
+        if joint.type == 'revolute':
+            tau[i] = _dot(_plus(moment, _cross(offset, force)), z)
+        else:
+            tau[i] = _dot(force, z)
+        child_rot, child_offset = rot, link_offset
+    return tau
+
+
+@dataclass(frozen=True)
+class _Kernels:
+    single: Callable
+    batch: Callable
+    operations: int
+
+
+def _trace_breakdown(chain: SerialChain) -> _Kernels:
+    trace = tracing.Trace()
+    n = chain.dof
+    q, qd, qdd = trace.inputs('q', n), trace.inputs('qd', n), trace.inputs('qdd', n)
+    zeros = [0.0] * n
+    gravity = _consts(chain.gravity)
+    no_gravity = (0.0, 0.0, 0.0)
+    tau = rnea_recursion(chain, q, qd, qdd, gravity)
+    grav = rnea_recursion(chain, q, zeros, zeros, gravity)
+    cor = rnea_recursion(chain, q, qd, zeros, no_gravity)
+    columns = [rnea_recursion(chain, q, zeros, [1.0 if k == j else 0.0 for k in range(n)],
+                              no_gravity) for j in range(n)]
+    mass = [[columns[j][i] for j in range(n)] for i in range(n)]
+    inertia = [_sum(mass[i][j] * qdd[j] for j in range(n)) for i in range(n)]
+    outputs = [*tau, *inertia, *cor, *grav, *(m for row in mass for m in row)]
+    arguments = [*q, *qd, *qdd]
+    single = tracing.compile_function(trace, arguments, outputs, batch=False)
+    batch = tracing.compile_function(trace, arguments, outputs, batch=True)
+    return _Kernels(single, batch, batch.operations)
+
+
+def _sum(values) -> Scalar:
+    total: Scalar = 0.0
+    for value in values:
+        total = total + value
+    return total
+
+
+class InverseDynamics:
+    """Inverse dynamics of one serial chain, compiled once, evaluated many times."""
+
+    def __init__(self, chain: SerialChain) -> None:
+        self.chain = chain
+        self._kernels = _trace_breakdown(chain)
+        self._damping = np.array([j.damping for j in chain.joints])
+        self._coulomb = np.array([j.friction for j in chain.joints])
+        self._has_friction = bool(self._damping.any() or self._coulomb.any())
+
+    @property
+    def operations(self) -> int:
+        """Arithmetic operations per sample in the compiled breakdown."""
+        return self._kernels.operations
+
+    def friction(self, qd: np.ndarray) -> np.ndarray:
+        """Viscous plus Coulomb friction, damping·q̇ + friction·sign(q̇), shape of ``qd``."""
+        if not self._has_friction:
+            return np.zeros_like(qd)
+        return self._damping * qd + self._coulomb * np.sign(qd)
+
+    def __call__(self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike) -> Dynamics:
+        """τ and its terms at joint positions, velocities and accelerations.
+
+        Inputs are array-likes of shape (n,) or (N, n), in chain joint order
+        (m or rad, m/s or rad/s, m/s² or rad/s²).
+        """
+        n = self.chain.dof
+        q, qd, qdd = (np.asarray(x, dtype=float) for x in (q, qd, qdd))
+        if not q.shape == qd.shape == qdd.shape or q.ndim not in (1, 2) or q.shape[-1] != n:
+            raise ValueError(f'q, qd and qdd must all have shape ({n},) or (N, {n}); '
+                             f'got {q.shape}, {qd.shape}, {qdd.shape}')
+        if q.ndim == 1:
+            return self._single(q, qd, qdd)
+        return self._batch(q, qd, qdd)
+
+    def _single(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> Dynamics:
+        n = self.chain.dof
+        out = np.array(self._kernels.single(*q.tolist(), *qd.tolist(), *qdd.tolist()))
+        friction = self.friction(qd)
+        return Dynamics(torque=out[:n] + friction, inertia=out[n:2 * n],
+                        coriolis=out[2 * n:3 * n], gravity=out[3 * n:4 * n],
+                        friction=friction, mass_matrix=out[4 * n:].reshape(n, n))
+
+    def _batch(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> Dynamics:
+        n, count = self.chain.dof, q.shape[0]
+        vectors = np.empty((4, count, n))
+        mass = np.empty((count, n, n))
+        flat_mass = mass.reshape(count, n * n)
+        for start in range(0, count, CHUNK):
+            stop = min(start + CHUNK, count)
+            columns = [*q[start:stop].T, *qd[start:stop].T, *qdd[start:stop].T]
+            out = self._kernels.batch(*columns)
+            for k in range(4 * n):
+                vectors[k // n, start:stop, k % n] = out[k]
+            for k in range(n * n):
+                flat_mass[start:stop, k] = out[4 * n + k]
+        friction = self.friction(qd)
+        vectors[0] += friction
+        return Dynamics(torque=vectors[0], inertia=vectors[1], coriolis=vectors[2],
+                        gravity=vectors[3], friction=friction, mass_matrix=mass)

@@ -1,0 +1,206 @@
+"""Trace scalar arithmetic into straight-line Python code.
+
+The RNEA recursion (``rnea.py``) is written once, over plain scalars.  Run on
+:class:`Sym` values it records every operation instead of computing it,
+folding constants on the way (``0 * x``, ``1 * x``, ``x + 0``) and sharing
+repeated subexpressions, so that the structure of a robot (axes along z,
+rotations with zero entries, links without offsets) costs nothing at run time.
+:func:`compile_function` turns the record into a Python function.  The same
+source runs on floats (one sample, ``math.sin``) and on numpy arrays (a batch,
+``np.sin``): one algorithm, one code path, two speeds.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable, Sequence, Union
+
+import numpy as np
+
+Scalar = Union['Sym', float]
+
+
+class Trace:
+    """The record of a traced computation: one assignment per operation."""
+
+    def __init__(self) -> None:
+        self.lines: list[tuple[str, str, tuple[Scalar, ...]]] = []
+        self._cache: dict[tuple, Sym] = {}
+
+    def inputs(self, prefix: str, count: int) -> list['Sym']:
+        """Return ``count`` input symbols named ``prefix0``, ``prefix1``, ..."""
+        return [Sym(self, f'{prefix}{i}') for i in range(count)]
+
+    def emit(self, op: str, *args: Scalar) -> 'Sym':
+        """Record ``op(args)`` once; a repeated operation returns the same symbol."""
+        key = (op,) + tuple(_key(arg) for arg in args)
+        if op in ('+', '*'):
+            key = (op,) + tuple(sorted(key[1:], key=repr))
+        found = self._cache.get(key)
+        if found is not None:
+            return found
+        sym = Sym(self, f't{len(self.lines)}', neg_of=args[0] if op == 'neg' else None)
+        self.lines.append((sym.name, op, args))
+        self._cache[key] = sym
+        return sym
+
+
+class Sym:
+    """A traced scalar.  Arithmetic with floats folds constants."""
+
+    __slots__ = ('trace', 'name', 'neg_of')
+    __array_priority__ = 1000
+
+    def __init__(self, trace: Trace, name: str, neg_of: Scalar | None = None) -> None:
+        self.trace = trace
+        self.name = name
+        self.neg_of = neg_of
+
+    def __add__(self, other: Scalar) -> Scalar:
+        return add(self, other)
+
+    __radd__ = __add__
+
+    def __sub__(self, other: Scalar) -> Scalar:
+        return sub(self, other)
+
+    def __rsub__(self, other: Scalar) -> Scalar:
+        return sub(other, self)
+
+    def __mul__(self, other: Scalar) -> Scalar:
+        return mul(self, other)
+
+    __rmul__ = __mul__
+
+    def __neg__(self) -> Scalar:
+        return neg(self)
+
+    def __repr__(self) -> str:
+        return self.name
+
+
+def _key(value: Scalar) -> object:
+    return value.name if isinstance(value, Sym) else float(value)
+
+
+def _trace_of(*values: Scalar) -> Trace:
+    return next(v.trace for v in values if isinstance(v, Sym))
+
+
+def add(a: Scalar, b: Scalar) -> Scalar:
+    """Return ``a + b``, folded."""
+    if not isinstance(a, Sym) and not isinstance(b, Sym):
+        return float(a) + float(b)
+    if not isinstance(a, Sym) and a == 0.0:
+        return b
+    if not isinstance(b, Sym) and b == 0.0:
+        return a
+    if isinstance(b, Sym) and b.neg_of is not None:
+        return sub(a, b.neg_of)
+    if isinstance(a, Sym) and a.neg_of is not None:
+        return sub(b, a.neg_of)
+    return _trace_of(a, b).emit('+', a, b)
+
+
+def sub(a: Scalar, b: Scalar) -> Scalar:
+    """Return ``a - b``, folded."""
+    if not isinstance(a, Sym) and not isinstance(b, Sym):
+        return float(a) - float(b)
+    if not isinstance(b, Sym) and b == 0.0:
+        return a
+    if not isinstance(a, Sym) and a == 0.0:
+        return neg(b)
+    if a is b:
+        return 0.0
+    if isinstance(b, Sym) and b.neg_of is not None:
+        return add(a, b.neg_of)
+    return _trace_of(a, b).emit('-', a, b)
+
+
+def mul(a: Scalar, b: Scalar) -> Scalar:
+    """Return ``a * b``, folded."""
+    if not isinstance(a, Sym) and not isinstance(b, Sym):
+        return float(a) * float(b)
+    if not isinstance(a, Sym):
+        a, b = b, a
+    if not isinstance(b, Sym):
+        if b == 0.0:
+            return 0.0
+        if b == 1.0:
+            return a
+        if b == -1.0:
+            return neg(a)
+        if a.neg_of is not None:
+            return mul(a.neg_of, -b)
+    return _trace_of(a, b).emit('*', a, b)
+
+
+def neg(a: Scalar) -> Scalar:
+    """Return ``-a``, folded."""
+    if not isinstance(a, Sym):
+        return -float(a)
+    if a.neg_of is not None:
+        return a.neg_of
+    return a.trace.emit('neg', a)
+
+
+def sin(a: Scalar) -> Scalar:
+    """Return ``sin(a)``: traced for a symbol, computed for a float or an array."""
+    return a.trace.emit('sin', a) if isinstance(a, Sym) else np.sin(a)
+
+
+def cos(a: Scalar) -> Scalar:
+    """Return ``cos(a)``: traced for a symbol, computed for a float or an array."""
+    return a.trace.emit('cos', a) if isinstance(a, Sym) else np.cos(a)
+
+
+_FORMATS = {'+': '{0} + {1}', '-': '{0} - {1}', '*': '{0} * {1}',
+            'neg': '-{0}', 'sin': 'sin({0})', 'cos': 'cos({0})'}
+
+
+def _operand(value: Scalar) -> str:
+    if isinstance(value, Sym):
+        return value.name
+    text = repr(float(value))
+    return f'({text})' if text.startswith('-') else text
+
+
+def compile_function(trace: Trace, arguments: Sequence[Sym],
+                     outputs: Sequence[Scalar], *, batch: bool) -> Callable:
+    """Build a function of ``arguments`` returning the tuple ``outputs``.
+
+    With ``batch`` the function works on numpy arrays (``np.sin``) and frees
+    each temporary after its last use, which keeps memory flat on big
+    batches; otherwise it works on floats (``math.sin``).  Outputs that folded
+    to constants are returned as floats in both cases.
+    """
+    needed = {o.name for o in outputs if isinstance(o, Sym)}
+    kept = []
+    for name, op, args in reversed(trace.lines):
+        if name in needed:
+            kept.append((name, op, args))
+            needed.update(a.name for a in args if isinstance(a, Sym))
+    kept.reverse()
+    final = {o.name for o in outputs if isinstance(o, Sym)}
+    last_use: dict[str, int] = {}
+    for index, (_, _, args) in enumerate(kept):
+        for arg in args:
+            if isinstance(arg, Sym) and arg.name.startswith('t') and arg.name not in final:
+                last_use[arg.name] = index
+    dies_at: dict[int, list[str]] = {}
+    for temp, index in last_use.items():
+        dies_at.setdefault(index, []).append(temp)
+    body = []
+    for index, (name, op, args) in enumerate(kept):
+        body.append(f'    {name} = ' + _FORMATS[op].format(*map(_operand, args)))
+        if batch and index in dies_at:
+            body.append('    del ' + ', '.join(sorted(dies_at[index])))
+    result = ', '.join(_operand(o) for o in outputs)
+    source = '\n'.join([f"def kernel({', '.join(a.name for a in arguments)}):",
+                        *body, f'    return ({result},)'])
+    namespace = {'sin': np.sin, 'cos': np.cos} if batch else {'sin': math.sin, 'cos': math.cos}
+    exec(compile(source, f'<traced kernel, {len(kept)} operations>', 'exec'), namespace)
+    kernel = namespace['kernel']
+    kernel.source = source
+    kernel.operations = len(kept)
+    return kernel

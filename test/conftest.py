@@ -1,0 +1,66 @@
+"""Shared test set-up: ROS networking kept on loopback, a colcon-built install."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+# Every ROS process these tests start keeps DDS discovery on loopback, and each
+# test run talks on its own domain so that parallel runs do not hear each other.
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
+os.environ.setdefault('MPLBACKEND', 'Agg')
+
+REPO = Path(__file__).resolve().parent.parent
+PACKAGE = 'prr_dynamics_ros'
+
+
+@dataclass(frozen=True)
+class ColconInstall:
+    """A workspace built by ``colcon build`` and the environment of its setup.bash."""
+
+    workspace: Path
+    prefix: Path
+    env: dict[str, str]
+
+    @property
+    def lib(self) -> Path:
+        """``<prefix>/lib/<package>``, where ``ros2 run`` looks for executables."""
+        return self.prefix / 'lib' / PACKAGE
+
+    def executable(self, name: str) -> Path:
+        """Path of an installed executable."""
+        return self.lib / name
+
+
+def _copy_sources(destination: Path) -> None:
+    """Copy the tracked (and untracked, not ignored) files of the repository."""
+    files = subprocess.run(['git', 'ls-files', '-co', '--exclude-standard', '-z'], cwd=REPO,
+                           check=True, capture_output=True).stdout.decode().split('\0')
+    for name in filter(None, files):
+        source = REPO / name
+        if source.is_file():
+            target = destination / name
+            target.parent.mkdir(parents=True, exist_ok=True)
+            target.write_bytes(source.read_bytes())
+
+
+@pytest.fixture(scope='session')
+def colcon_install(tmp_path_factory: pytest.TempPathFactory) -> ColconInstall:
+    """Build the package with a real ``colcon build`` in a temporary workspace."""
+    workspace = tmp_path_factory.mktemp('ws')
+    _copy_sources(workspace / 'src' / PACKAGE)
+    colcon = Path(sys.executable).with_name('colcon')
+    env = {k: v for k, v in os.environ.items() if k not in ('PYTHONPATH', 'AMENT_PREFIX_PATH')}
+    result = subprocess.run([str(colcon), 'build'], cwd=workspace, env=env,
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stdout + result.stderr
+    sourced = subprocess.run(['bash', '-c', 'source install/setup.bash && env -0'],
+                             cwd=workspace, env=env, check=True, capture_output=True)
+    setup_env = dict(line.split('=', 1) for line in sourced.stdout.decode().split('\0') if '=' in line)
+    return ColconInstall(workspace, workspace / 'install' / PACKAGE, setup_env)
