@@ -1,4 +1,5 @@
-"""Description of a serial kinematic chain: joints, links and fixed transforms.
+"""
+Description of a serial kinematic chain: joints, links and fixed transforms.
 
 This is the structure every robot is loaded into (the PRR of the report from
 its parameters, URDF robots by the URDF loader).  Conventions:
@@ -58,7 +59,8 @@ class Link:
 
 @dataclass(frozen=True)
 class Joint:
-    """A one-degree-of-freedom joint and the link it moves.
+    """
+    A one-degree-of-freedom joint and the link it moves.
 
     ``damping`` is the viscous friction coefficient (N·s/m or N·m·s/rad) and
     ``friction`` the Coulomb friction force or torque (N or N·m), as in URDF's
@@ -100,7 +102,7 @@ class SerialChain:
 
     @property
     def dof(self) -> int:
-        """Number of joints."""
+        """Return the number of joints."""
         return len(self.joints)
 
     @property

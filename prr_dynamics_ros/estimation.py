@@ -1,4 +1,5 @@
-"""Derivative estimators for sampled joint signals (velocities, accelerations).
+"""
+Derivative estimators for sampled joint signals (velocities, accelerations).
 
 Both are second order, O(dt²), on non-uniform sample times:
 
@@ -17,7 +18,8 @@ from numpy.typing import ArrayLike
 
 
 def central_difference(t: ArrayLike, x: ArrayLike) -> np.ndarray:
-    """dx/dt at every sample of ``x`` (shape (N,) or (N, n)) over times ``t`` (N,).
+    """
+    dx/dt at every sample of ``x`` (shape (N,) or (N, n)) over times ``t`` (N,).
 
     ``t`` must be strictly increasing with N ≥ 3.  Error O(dt²) everywhere.
     """
@@ -45,7 +47,8 @@ def central_difference(t: ArrayLike, x: ArrayLike) -> np.ndarray:
 
 
 class BackwardDifference:
-    """Causal derivative of a vector signal: three-point backward difference.
+    """
+    Causal derivative of a vector signal: three-point backward difference.
 
     :meth:`update` takes each sample in time order and returns the derivative
     at that sample once three samples are in (``None`` before).  A gap longer
@@ -70,7 +73,8 @@ class BackwardDifference:
         self._filtered: np.ndarray | None = None
 
     def update(self, t: float, x: np.ndarray) -> np.ndarray | None:
-        """Add sample ``x`` at time ``t`` [s]; return dx/dt at ``t`` or ``None``.
+        """
+        Add sample ``x`` at time ``t`` [s]; return dx/dt at ``t`` or ``None``.
 
         Times must increase; a time that does not is a ``ValueError`` (the
         caller drops such samples before they get here).

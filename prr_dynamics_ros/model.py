@@ -1,4 +1,5 @@
-"""The PRR robot: its parameters, their validation, and the model built from them.
+"""
+The PRR robot: its parameters, their validation, and the model built from them.
 
 Parameters come from a ROS 2 params file (``config/prr.yaml``) in the form
 ``inverse_dynamics: ros__parameters: {...}``; nested keys are flattened to
@@ -54,7 +55,8 @@ def default_config_path() -> Path:
 
 
 def read_parameters(path: str | os.PathLike) -> dict[str, Any]:
-    """Read the ``inverse_dynamics`` (or ``/**``) section of a ROS 2 params file.
+    """
+    Read the ``inverse_dynamics`` (or ``/**``) section of a ROS 2 params file.
 
     Returns the parameters flattened to dotted names.  Raises
     :class:`ConfigError` for an unreadable file or a file of another form.
@@ -111,7 +113,7 @@ def _at_least(name: str, value: Any, low: float, strict: bool) -> float:
 
 
 def _inertia(name: str, value: Any) -> np.ndarray:
-    """An inertia tensor from one number (isotropic), 6 (URDF order) or 9 values."""
+    """Read an inertia tensor from one number (isotropic), 6 (URDF order) or 9 values."""
     if isinstance(value, (list, tuple)) and len(value) == 6:
         xx, xy, xz, yy, yz, zz = _numbers(name, value, 6)
         tensor = np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
@@ -140,7 +142,8 @@ def _joint_names(value: Any) -> list[str]:
 
 
 def validate_parameters(parameters: Mapping[str, Any]) -> dict[str, Any]:
-    """Check every robot parameter; return them converted (arrays, floats).
+    """
+    Check every robot parameter; return them converted (arrays, floats).
 
     Raises :class:`ConfigError` naming the first bad parameter and its value.
     Parameters in :data:`NODE_PARAMETERS` are accepted and left out.
@@ -171,7 +174,8 @@ def validate_parameters(parameters: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def prr_chain(parameters: Mapping[str, Any]) -> SerialChain:
-    """Build the PRR serial chain in Siciliano's frames from validated parameters.
+    """
+    Build the PRR serial chain in Siciliano's frames from validated parameters.
 
     Frame i sits at the distal end of link i; each centre of mass lies
     ``com_distance`` from the link's proximal joint.  ``link1.length`` (a1)
@@ -210,11 +214,12 @@ class RobotModel:
 
     @property
     def dof(self) -> int:
-        """Number of joints."""
+        """Return the number of joints."""
         return self.chain.dof
 
     def inverse_dynamics(self, q, qd, qdd) -> Dynamics:
-        """τ = B(q)q̈ + C(q, q̇)q̇ + G(q) + friction, and each term (see :class:`Dynamics`).
+        """
+        τ = B(q)q̈ + C(q, q̇)q̇ + G(q) + friction, and each term (see :class:`Dynamics`).
 
         ``q``, ``qd``, ``qdd``: shape (n,) for one sample or (N, n) for a batch,
         in joint order (for the PRR [d1, θ2, θ3]: m, rad; m/s, rad/s; m/s², rad/s²).
@@ -223,7 +228,8 @@ class RobotModel:
 
 
 def load_robot(config: str | os.PathLike | Mapping[str, Any] | None = None) -> RobotModel:
-    """Load the PRR model from a params file, a parameter mapping, or the defaults.
+    """
+    Load the PRR model from a params file, a parameter mapping, or the defaults.
 
     ``config`` is a path to a ROS 2 params file, a mapping of (nested or
     dotted) parameters, or ``None`` for the package's ``config/prr.yaml``.

@@ -1,4 +1,5 @@
-"""Recursive Newton-Euler inverse dynamics and the B/C/G breakdown, over batches.
+"""
+Recursive Newton-Euler inverse dynamics and the B/C/G breakdown, over batches.
 
 The recursion is Siciliano's (*Robotics: Modelling, Planning and Control*,
 section 7.5): a forward pass of the angular velocity ω_i, angular acceleration
@@ -41,7 +42,8 @@ CHUNK = 8192
 
 @dataclass(frozen=True)
 class Dynamics:
-    """Joint-space inverse dynamics: τ and its terms, in joint order.
+    """
+    Joint-space inverse dynamics: τ and its terms, in joint order.
 
     Forces are in N (prismatic joints), torques in N·m (revolute joints).
     Each vector field has shape (n,) for one sample, (N, n) for a batch;
@@ -109,7 +111,8 @@ def _rotation(joint: Joint, q: Scalar) -> Mat:
 
 def rnea_recursion(chain: SerialChain, q: Sequence[Scalar], qd: Sequence[Scalar],
                    qdd: Sequence[Scalar], gravity: Vec) -> list[Scalar]:
-    """Joint forces/torques τ of one Newton-Euler pass over scalars.
+    """
+    Joint forces/torques τ of one Newton-Euler pass over scalars.
 
     ``gravity`` is g_0 in the base frame (m/s²); pass zeros to leave it out.
     Works on floats, numpy arrays or traced symbols alike.
@@ -229,7 +232,8 @@ class InverseDynamics:
         return self._damping * qd + self._coulomb * np.sign(qd)
 
     def __call__(self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike) -> Dynamics:
-        """τ and its terms at joint positions, velocities and accelerations.
+        """
+        τ and its terms at joint positions, velocities and accelerations.
 
         Inputs are array-likes of shape (n,) or (N, n), in chain joint order
         (m or rad, m/s or rad/s, m/s² or rad/s²).

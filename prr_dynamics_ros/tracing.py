@@ -1,4 +1,5 @@
-"""Trace scalar arithmetic into straight-line Python code.
+"""
+Trace scalar arithmetic into straight-line Python code.
 
 The RNEA recursion (``rnea.py``) is written once, over plain scalars.  Run on
 :class:`Sym` values it records every operation instead of computing it,
@@ -145,12 +146,12 @@ def neg(a: Scalar) -> Scalar:
 
 
 def sin(a: Scalar) -> Scalar:
-    """Return ``sin(a)``: traced for a symbol, computed for a float or an array."""
+    """Return the sine: traced for a symbol, computed for a float or an array."""
     return a.trace.emit('sin', a) if isinstance(a, Sym) else np.sin(a)
 
 
 def cos(a: Scalar) -> Scalar:
-    """Return ``cos(a)``: traced for a symbol, computed for a float or an array."""
+    """Return the cosine: traced for a symbol, computed for a float or an array."""
     return a.trace.emit('cos', a) if isinstance(a, Sym) else np.cos(a)
 
 
@@ -167,7 +168,8 @@ def _operand(value: Scalar) -> str:
 
 def compile_function(trace: Trace, arguments: Sequence[Sym],
                      outputs: Sequence[Scalar], *, batch: bool) -> Callable:
-    """Build a function of ``arguments`` returning the tuple ``outputs``.
+    """
+    Build a function of ``arguments`` returning the tuple ``outputs``.
 
     With ``batch`` the function works on numpy arrays (``np.sin``) and frees
     each temporary after its last use, which keeps memory flat on big

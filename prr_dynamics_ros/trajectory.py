@@ -13,7 +13,8 @@ AMPLITUDES = (1.0, 1.0, 1.0)
 
 def report_trajectory(t: ArrayLike, amplitudes: Sequence[float] = AMPLITUDES
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """q, q̇, q̈ of q1 = A1 sin t, q2 = A2 cos 2t, q3 = A3 sin 3t at times ``t`` [s].
+    """
+    q, q̇, q̈ of q1 = A1 sin t, q2 = A2 cos 2t, q3 = A3 sin 3t at times ``t`` [s].
 
     Returns three arrays of shape (3,) for a scalar ``t``, (N, 3) for N times,
     in joint order [d1 (m), θ2 (rad), θ3 (rad)] and their derivatives.

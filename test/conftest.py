@@ -62,5 +62,6 @@ def colcon_install(tmp_path_factory: pytest.TempPathFactory) -> ColconInstall:
     assert result.returncode == 0, result.stdout + result.stderr
     sourced = subprocess.run(['bash', '-c', 'source install/setup.bash && env -0'],
                              cwd=workspace, env=env, check=True, capture_output=True)
-    setup_env = dict(line.split('=', 1) for line in sourced.stdout.decode().split('\0') if '=' in line)
+    lines = sourced.stdout.decode().split('\0')
+    setup_env = dict(line.split('=', 1) for line in lines if '=' in line)
     return ColconInstall(workspace, workspace / 'install' / PACKAGE, setup_env)
