@@ -160,7 +160,7 @@ def validate_parameters(parameters: Mapping[str, Any]) -> dict[str, Any]:
     for kind in ('viscous', 'coulomb'):
         name = f'friction.{kind}'
         values = _numbers(name, parameters[name], len(LINKS))
-        for i, v in enumerate(values):
+        for i, v in enumerate(parameters[name]):
             _at_least(f'{name}[{i}]', v, 0.0, strict=False)
         checked[name] = values
     for link in LINKS:

@@ -251,7 +251,8 @@ class InverseDynamics:
         n = self.chain.dof
         out = np.array(self._kernels.single(*q.tolist(), *qd.tolist(), *qdd.tolist()))
         friction = self.friction(qd)
-        return Dynamics(torque=out[:n] + friction, inertia=out[n:2 * n],
+        torque = out[:n] + friction if self._has_friction else out[:n]
+        return Dynamics(torque=torque, inertia=out[n:2 * n],
                         coriolis=out[2 * n:3 * n], gravity=out[3 * n:4 * n],
                         friction=friction, mass_matrix=out[4 * n:].reshape(n, n))
 
@@ -262,13 +263,13 @@ class InverseDynamics:
         flat_mass = mass.reshape(count, n * n)
         for start in range(0, count, CHUNK):
             stop = min(start + CHUNK, count)
-            columns = [*q[start:stop].T, *qd[start:stop].T, *qdd[start:stop].T]
-            out = self._kernels.batch(*columns)
+            out = self._kernels.batch(*q[start:stop].T, *qd[start:stop].T, *qdd[start:stop].T)
             for k in range(4 * n):
                 vectors[k // n, start:stop, k % n] = out[k]
             for k in range(n * n):
                 flat_mass[start:stop, k] = out[4 * n + k]
         friction = self.friction(qd)
-        vectors[0] += friction
+        if self._has_friction:
+            vectors[0] += friction
         return Dynamics(torque=vectors[0], inertia=vectors[1], coriolis=vectors[2],
                         gravity=vectors[3], friction=friction, mass_matrix=mass)

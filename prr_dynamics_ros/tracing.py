@@ -41,6 +41,8 @@ class Trace:
         if found is not None:
             return found
         sym = Sym(self, f't{len(self.lines)}', neg_of=args[0] if op == 'neg' else None)
+        if op == '*' and not isinstance(args[1], Sym):
+            sym.scaled = (args[0], float(args[1]))
         self.lines.append((sym.name, op, args))
         self._cache[key] = sym
         return sym
@@ -49,13 +51,14 @@ class Trace:
 class Sym:
     """A traced scalar.  Arithmetic with floats folds constants."""
 
-    __slots__ = ('trace', 'name', 'neg_of')
+    __slots__ = ('trace', 'name', 'neg_of', 'scaled')
     __array_priority__ = 1000
 
     def __init__(self, trace: Trace, name: str, neg_of: Scalar | None = None) -> None:
         self.trace = trace
         self.name = name
         self.neg_of = neg_of
+        self.scaled: tuple[Sym, float] | None = None
 
     def __add__(self, other: Scalar) -> Scalar:
         return add(self, other)
@@ -133,6 +136,8 @@ def mul(a: Scalar, b: Scalar) -> Scalar:
             return neg(a)
         if a.neg_of is not None:
             return mul(a.neg_of, -b)
+        if a.scaled is not None:
+            return mul(a.scaled[0], a.scaled[1] * b)
     return _trace_of(a, b).emit('*', a, b)
 
 
@@ -171,8 +176,9 @@ def compile_function(trace: Trace, arguments: Sequence[Sym],
     """
     Build a function of ``arguments`` returning the tuple ``outputs``.
 
-    With ``batch`` the function works on numpy arrays (``np.sin``) and frees
-    each temporary after its last use, which keeps memory flat on big
+    With ``batch`` the function works on numpy arrays (``np.sin``), computes
+    in place into an operand's array where that operand is not used again, and
+    frees each temporary after its last use, which keeps memory flat on big
     batches; otherwise it works on floats (``math.sin``).  Outputs that folded
     to constants are returned as floats in both cases.
     """
@@ -192,12 +198,31 @@ def compile_function(trace: Trace, arguments: Sequence[Sym],
     dies_at: dict[int, list[str]] = {}
     for temp, index in last_use.items():
         dies_at.setdefault(index, []).append(temp)
+    store: dict[str, str] = {}  # traced name -> the variable that holds its value
+
+    def var(value: Scalar) -> str:
+        return store.get(value.name, value.name) if isinstance(value, Sym) else _operand(value)
+
     body = []
     for index, (name, op, args) in enumerate(kept):
-        body.append(f'    {name} = ' + _FORMATS[op].format(*map(_operand, args)))
-        if batch and index in dies_at:
-            body.append('    del ' + ', '.join(sorted(dies_at[index])))
-    result = ', '.join(_operand(o) for o in outputs)
+        dying = set(dies_at.get(index, ()))
+        reused = None
+        if batch and op in ('+', '-', '*'):
+            a, b = args
+            if isinstance(a, Sym) and a.name in dying:
+                reused, other = a, b
+            elif op != '-' and isinstance(b, Sym) and b.name in dying:
+                reused, other = b, a
+        if reused is not None:
+            # The operand dies here: compute in place into its array, no allocation.
+            body.append(f'    {var(reused)} {op}= {var(other)}')
+            store[name] = var(reused)
+            dying.discard(reused.name)
+        else:
+            body.append(f'    {name} = ' + _FORMATS[op].format(*map(var, args)))
+        if batch and dying:
+            body.append('    del ' + ', '.join(sorted(var(Sym(trace, d)) for d in dying)))
+    result = ', '.join(var(o) for o in outputs)
     source = '\n'.join([f"def kernel({', '.join(a.name for a in arguments)}):",
                         *body, f'    return ({result},)'])
     namespace = {'sin': np.sin, 'cos': np.cos} if batch else {'sin': math.sin, 'cos': math.cos}

@@ -1,0 +1,120 @@
+"""Loading config/prr.yaml and rejecting every kind of bad parameter clearly."""
+
+import copy
+import math
+
+import numpy as np
+import pytest
+import yaml
+
+from oracles import config_of, DEFAULTS
+from prr_dynamics_ros import ConfigError, load_robot
+from prr_dynamics_ros.model import default_config_path, read_parameters
+
+REPO_CONFIG = default_config_path()
+
+
+def test_default_config_is_the_reports_robot():
+    params = read_parameters(REPO_CONFIG)
+    assert params['joint_names'] == ['joint1', 'joint2', 'joint3']
+    assert params['gravity'] == [-9.81, 0.0, 0.0]
+    for link in ('link1', 'link2', 'link3'):
+        assert params[f'{link}.length'] == 1.0 and params[f'{link}.com_distance'] == 0.5
+        assert params[f'{link}.mass'] == 50.0
+        assert params[f'{link}.inertia'] == [10.0, 0.0, 0.0, 10.0, 0.0, 10.0]
+    loaded = load_robot(REPO_CONFIG).inverse_dynamics([0, 1, 2], [1, 2, 3], [3, 2, 1])
+    default = load_robot().inverse_dynamics([0, 1, 2], [1, 2, 3], [3, 2, 1])
+    np.testing.assert_array_equal(loaded.torque, default.torque)
+
+
+def test_scalar_and_full_inertia_forms_agree():
+    base = config_of(DEFAULTS)
+    scalar, full = copy.deepcopy(base), copy.deepcopy(base)
+    scalar['link2']['inertia'] = 10.0
+    full['link2']['inertia'] = [10.0, 0.0, 0.0, 0.0, 10.0, 0.0, 0.0, 0.0, 10.0]
+    state = ([0.1, 0.5, -0.3], [0.2, 1.0, 2.0], [1.0, -1.0, 0.5])
+    expected = load_robot(base).inverse_dynamics(*state).torque
+    for config in (scalar, full):
+        np.testing.assert_array_equal(load_robot(config).inverse_dynamics(*state).torque,
+                                      expected)
+
+
+def _with(path, value):
+    config = config_of(DEFAULTS)
+    node = config
+    *parents, leaf = path.split('.')
+    for key in parents:
+        node = node[key]
+    if value is KeyError:
+        del node[leaf]
+    else:
+        node[leaf] = value
+    return config
+
+
+BAD = [
+    ('link2.mass', 0.0, r'link2\.mass must be > 0, got 0\.0'),
+    ('link3.mass', -5.0, r'link3\.mass must be > 0, got -5\.0'),
+    ('link1.mass', 'heavy', r"link1\.mass must be a number, got 'heavy'"),
+    ('link1.mass', True, r'link1\.mass must be a number, got True'),
+    ('link2.length', -1.0, r'link2\.length must be >= 0, got -1\.0'),
+    ('link2.length', math.nan, r'link2\.length must be finite, got nan'),
+    ('link3.com_distance', math.inf, r'link3\.com_distance must be finite, got inf'),
+    ('link2.com_distance', -0.5, r'link2\.com_distance must be >= 0, got -0\.5'),
+    ('link2.inertia', [1.0, 0.0, 0.0, 1.0, 0.0, -1.0],
+     r'link2\.inertia must be positive definite, got \[1\.0, 0\.0, 0\.0, 1\.0, 0\.0, -1\.0\]'),
+    ('link3.inertia', [1.0, 0.5, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+     r'link3\.inertia must be symmetric'),
+    ('link1.inertia', [1.0, 2.0], r'link1\.inertia must be one number, 6 values'),
+    ('link1.inertia', 0.0, r'link1\.inertia must be positive definite, got 0\.0'),
+    ('link2.inertia', [1.0, 0.0, 0.0, 1.0, 0.0, math.nan], r'link2\.inertia\[5\] must be finite'),
+    ('gravity', [0.0, -9.81], r'gravity must be a list of 3 numbers, got \[0\.0, -9\.81\]'),
+    ('gravity', [0.0, math.nan, 0.0], r'gravity\[1\] must be finite, got nan'),
+    ('joint_names', ['a', 'a', 'b'], r"joint_names must be distinct, got \['a', 'a', 'b'\]"),
+    ('joint_names', ['a', '', 'b'], r'joint_names must be 3 non-empty strings'),
+    ('joint_names', ['a', 'b'], r'joint_names must be 3 non-empty strings'),
+    ('friction.viscous', [0.0, -1.0, 0.0], r'friction\.viscous\[1\] must be >= 0, got -1\.0'),
+    ('friction.coulomb', [0.0, 0.0], r'friction\.coulomb must be a list of 3 numbers'),
+    ('link2.mas', 50.0, r"unknown parameter 'link2\.mas'"),
+    ('link2.mass', KeyError, r"missing parameter 'link2\.mass'"),
+]
+
+
+@pytest.mark.parametrize('name, value, message', BAD, ids=[f'{n}={v!r}' for n, v, _ in BAD])
+def test_bad_parameter_is_rejected_with_its_name_and_value(name, value, message):
+    with pytest.raises(ConfigError, match=message):
+        load_robot(_with(name, value))
+
+
+def test_config_error_is_a_value_error():
+    assert issubclass(ConfigError, ValueError)
+
+
+def _write(tmp_path, text):
+    path = tmp_path / 'config.yaml'
+    path.write_text(text)
+    return path
+
+
+def test_params_file_round_trip_and_wildcard_section(tmp_path):
+    params = {'/**': {'ros__parameters': config_of(DEFAULTS)}}
+    model = load_robot(_write(tmp_path, yaml.safe_dump(params)))
+    assert model.joint_names == ['joint1', 'joint2', 'joint3']
+
+
+@pytest.mark.parametrize('text, message', [
+    ('a: [1, 2', r'is not valid YAML'),
+    ('- 1\n- 2\n', r'must be a ROS 2 params file'),
+    ('other_node:\n  ros__parameters: {}\n',
+     r'has no "inverse_dynamics: ros__parameters:" section \(found: other_node\)'),
+    ('inverse_dynamics:\n  ros__parameters:\n    gravity: !!python/object/apply:os.getcwd []\n',
+     r'is not valid YAML'),
+])
+def test_bad_files_are_rejected(tmp_path, text, message):
+    with pytest.raises(ConfigError, match=message):
+        load_robot(_write(tmp_path, text))
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(ConfigError, match=r"cannot read config '.*nope\.yaml'"):
+        load_robot(tmp_path / 'nope.yaml')
