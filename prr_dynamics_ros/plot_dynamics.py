@@ -1,0 +1,232 @@
+"""
+``plot_dynamics``: the report's graphs from a bag with the ``/inverse_dynamics/*`` topics.
+
+One panel per joint, time on the x axis: the torque and its gravity,
+Coriolis/centrifugal and inertia terms (and friction when the bag has it),
+from a bag written by the live node's recording or by ``process_bag``.
+Drawn with matplotlib's object API (no pyplot, no display): works headless.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from .bags import BagError, JointStateDecoder, check_topic, open_reader, read_chunks
+from .model import ConfigError, RobotModel
+from .topics import OUTPUT_NAMESPACE, output_topic
+
+PROG = 'plot_dynamics'
+#: Terms drawn, in legend order, with their labels and line styles.
+PLOTTED = {
+    'torque': ('torque τ', {'color': 'black', 'linewidth': 1.8}),
+    'gravity': ('gravity G(q)', {'color': 'tab:green'}),
+    'coriolis': ('Coriolis/centrifugal C(q, q̇)q̇', {'color': 'tab:orange'}),
+    'inertia': ('inertia B(q)q̈', {'color': 'tab:blue'}),
+    'friction': ('friction', {'color': 'tab:red', 'linestyle': '--'}),
+}
+UNITS = {'prismatic': 'N', 'revolute': 'N·m'}
+FORMATS = ('.png', '.pdf', '.svg')
+#: Above this many samples a line is drawn as its min/max envelope over buckets.
+MAX_POINTS = 20000
+_CHUNK = 16384
+
+
+@dataclass
+class DynamicsSeries:
+    """The per-joint terms of a bag: per term, times [s since ``start_ns``] and (N, n) values."""
+
+    joint_names: list[str]
+    start_ns: int
+    terms: dict[str, tuple[np.ndarray, np.ndarray]]
+
+
+def read_dynamics(bag: str | Path, namespace: str = OUTPUT_NAMESPACE) -> DynamicsSeries:
+    """
+    Read the JointState term topics of ``bag`` (term in ``effort``, header stamps).
+
+    ``<namespace>/torque`` must be present; the other terms are read when
+    there.  Joint names come from the first torque message.
+    """
+    path = Path(bag)
+    reader = open_reader(path)
+    try:
+        check_topic(reader, path, output_topic('torque', namespace))
+        topics = {output_topic(term, namespace): term for term in PLOTTED}
+        present = {name: check_topic(reader, path, name)
+                   for name in topics if name in reader.topics}
+        connections = [c for info in present.values() for c in info.connections]
+        decoders: dict[str, JointStateDecoder] = {}
+        parts: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {t: [] for t in present}
+        for batch in read_chunks(reader, path, connections, _CHUNK):
+            raws: dict[str, list[bytes]] = {t: [] for t in present}
+            for connection, _, raw in batch:
+                raws[connection.topic].append(raw)
+            for topic, messages in raws.items():
+                if not messages:
+                    continue
+                if topic not in decoders:
+                    names = _names(reader, messages[0], topic, path)
+                    decoders[topic] = JointStateDecoder(names, reader.typestore,
+                                                        ros1=not reader.is2)
+                states = decoders[topic].decode(messages)
+                parts[topic].append((states.stamp_ns, states.effort))
+    finally:
+        reader.close()
+    torque = output_topic('torque', namespace)
+    if not parts[torque]:
+        raise BagError(f'topic {torque!r} in bag {str(path)!r} has no messages')
+    series = {topics[t]: (np.concatenate([s for s, _ in p]), np.concatenate([e for _, e in p]))
+              for t, p in parts.items() if p}
+    start = min(int(stamps[0]) for stamps, _ in series.values())
+    return DynamicsSeries(
+        joint_names=decoders[torque].joint_names, start_ns=start,
+        terms={term: ((stamps - start) * 1e-9, values)
+               for term, (stamps, values) in series.items()})
+
+
+def _names(reader, raw: bytes, topic: str, path: Path) -> list[str]:
+    decoder = JointStateDecoder([], reader.typestore, ros1=not reader.is2)
+    try:
+        return list(decoder.deserialize(raw).name)
+    except Exception as error:   # any failure of rosbags on a corrupt message
+        raise BagError(f'cannot decode the first message of {topic!r} in bag '
+                       f'{str(path)!r}: {error}') from None
+
+
+def envelope(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """Thin a long line for drawing: min and max of each bucket, so no peak is lost."""
+    if len(t) <= max_points:
+        return t, y
+    buckets = max_points // 2
+    edges = np.linspace(0, len(t), buckets + 1).astype(int)
+    low = np.minimum.reduceat(y, edges[:-1])
+    high = np.maximum.reduceat(y, edges[:-1])
+    times = np.repeat(0.5 * (t[edges[:-1]] + t[edges[1:] - 1]), 2)
+    values = np.empty(2 * buckets)
+    values[0::2], values[1::2] = low, high
+    return times, values
+
+
+def joint_units(model: RobotModel | None, joint_names: Sequence[str]) -> list[str]:
+    """Return the unit of each joint's efforts: N (prismatic), N·m (revolute), by name."""
+    types = {j.name: j.type for j in model.chain.joints} if model is not None else {}
+    return [UNITS.get(types.get(name, ''), 'N or N·m') for name in joint_names]
+
+
+def plot_series(series: DynamicsSeries, joint: int | None = None,
+                units: Sequence[str] | None = None, title: str | None = None) -> Figure:
+    """Draw one panel per joint (or only joint number ``joint``, from 1) and return the Figure."""
+    n = len(series.joint_names)
+    if joint is not None and not 1 <= joint <= n:
+        raise ValueError(f'--joint must be between 1 and {n}, got {joint}')
+    joints = [joint - 1] if joint is not None else list(range(n))
+    units = list(units) if units is not None else ['N or N·m'] * n
+    figure = Figure(figsize=(9.0, 1.0 + 2.6 * len(joints)), layout='constrained')
+    axes = figure.subplots(len(joints), 1, sharex=True, squeeze=False)[:, 0]
+    for ax, j in zip(axes, joints):
+        for term, (label, style) in PLOTTED.items():
+            if term in series.terms:
+                t, values = series.terms[term]
+                ax.plot(*envelope(t, values[:, j]), label=label, **style)
+        ax.set_title(f'joint {j + 1}: {series.joint_names[j]}', loc='left', fontsize='medium')
+        ax.set_ylabel(f'[{units[j]}]')
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel('time [s]')
+    handles, labels = axes[0].get_legend_handles_labels()
+    figure.legend(handles, labels, loc='outside lower center', ncols=len(labels),
+                  fontsize='small')
+    figure.suptitle(title or 'Inverse dynamics: torque, gravity, Coriolis/centrifugal and '
+                    'inertia terms')
+    return figure
+
+
+def plot_bag(bag: str | Path, output: str | Path | None = None, joint: int | None = None,
+             config: str | os.PathLike | None = None) -> Figure:
+    """
+    Read ``bag``, draw its terms (see :func:`plot_series`) and save to ``output`` if given.
+
+    ``config`` is the robot params file giving each joint's unit (default
+    model when ``None``).  The format follows the suffix (.png, .pdf, .svg).
+    """
+    from .process_bag import load_model
+    series = read_dynamics(bag)
+    model = load_model(config)
+    figure = plot_series(series, joint, joint_units(model, series.joint_names),
+                         f'Inverse dynamics of {Path(bag).name}: torque and its terms')
+    if output is not None:
+        figure.savefig(output, dpi=120)
+    return figure
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _default_output(bag: Path) -> Path:
+    return bag.parent / f'{bag.name.rstrip("/") or "bag"}_dynamics.png'
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line tool; return the exit code."""
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description='Plot, per joint over time, the torque and its gravity, '
+                    'Coriolis/centrifugal and inertia terms from a bag with the '
+                    f'{OUTPUT_NAMESPACE}/* topics (live node recording or process_bag).')
+    parser.add_argument('bag', metavar='BAG', type=Path, help='rosbag2 bag (or ROS 1 .bag)')
+    parser.add_argument('--output', '-o', type=Path, metavar='FILE',
+                        help='figure file, .png, .pdf or .svg (default: BAG_dynamics.png '
+                             'beside BAG)')
+    parser.add_argument('--joint', type=int, metavar='N',
+                        help='plot only joint N (1 = first joint)')
+    parser.add_argument('--config', type=Path,
+                        help='robot params file, for the units (default: config/prr.yaml)')
+    args = parser.parse_args(argv)
+    output = args.output or _default_output(args.bag)
+    if output.suffix.lower() not in FORMATS:
+        parser.exit(2, f'{PROG}: error: --output must end in {", ".join(FORMATS)}\n')
+    if args.joint is not None and args.joint < 1:
+        parser.exit(2, f'{PROG}: error: --joint must be 1 or more\n')
+    if not output.parent.is_dir():
+        print(f'{PROG}: error: directory {str(output.parent)!r} does not exist', file=sys.stderr)
+        return 1
+    handle, name = tempfile.mkstemp(prefix=f'.{output.stem}.', suffix=f'.partial{output.suffix}',
+                                    dir=output.parent)
+    os.close(handle)
+    staged = Path(name)
+    staged.chmod(0o666 & ~_umask())
+    try:
+        plot_bag(args.bag, staged, args.joint, args.config)
+        os.replace(staged, output)
+    except BagError as error:
+        print(f'{PROG}: error: {error}', file=sys.stderr)
+        return 1
+    except (ConfigError, ValueError) as error:
+        print(f'{PROG}: error: {error}', file=sys.stderr)
+        return 2
+    except OSError as error:
+        print(f'{PROG}: error: {error}', file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f'{PROG}: interrupted', file=sys.stderr)
+        return 130
+    finally:
+        staged.unlink(missing_ok=True)
+    print(f'{PROG}: wrote {output}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

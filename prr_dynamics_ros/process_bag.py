@@ -1,0 +1,462 @@
+"""
+``process_bag``: inverse dynamics of a recorded JointState topic, into a new bag.
+
+Reads INPUT (rosbag2 mcap/sqlite3, or a ROS 1 .bag) through :mod:`.bags`,
+estimates q̇ (when the messages have none) and q̈ by central differences over
+the header stamps (O(dt²), one-sided at the ends; over the whole recording,
+streamed in chunks), computes τ and its terms for all samples at once, and
+writes OUTPUT: the input topic unchanged plus the live node's
+``/inverse_dynamics/*`` topics.  OUTPUT is built in a temporary directory
+beside it and renamed into place only when complete.
+
+Exit codes: 0 done, 1 bad or unreadable input / cannot write, 2 bad usage or
+config, 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import signal
+import sys
+import tempfile
+import time
+from collections import Counter
+from contextlib import nullcontext
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Callable, Sequence
+
+import numpy as np
+
+from . import bags
+from .bags import BagError, DynamicsBagWriter, JointStateBag, JointStates
+from .estimation import central_difference
+from .model import ConfigError, RobotModel, load_robot
+from .rnea import Dynamics
+from .topics import JOINT_STATES_BAG, OUTPUT_NAMESPACE
+
+PROG = 'process_bag'
+#: Input messages read and processed per step; bounds memory whatever the bag.
+CHUNK = 16384
+PLOT_FORMATS = ('.png', '.pdf', '.svg')
+
+
+def load_model(config: str | os.PathLike | None = None) -> RobotModel:
+    """Load the robot model (the one place the offline tools build it; ``None`` = default)."""
+    return load_robot(config)
+
+
+def output_terms(model: RobotModel) -> list[str]:
+    """Per-joint terms the tools publish: friction only when the model has some."""
+    friction = any(j.damping or j.friction for j in model.chain.joints)
+    return [t for t in Dynamics.TERMS if t != 'friction' or friction]
+
+
+class ChunkedDerivatives:
+    """
+    q̇ (where not measured) and q̈ of a sample stream, chunk by chunk.
+
+    The results equal one :func:`central_difference` pass over the whole
+    stream: :meth:`push` adds samples (strictly increasing stamps), and
+    :meth:`pop` returns those whose neighbours are all in (the last two stay
+    until more arrive, or until ``final``).  Three finalised samples are kept
+    as history for the next window.
+    """
+
+    HISTORY = 3
+
+    def __init__(self, dof: int) -> None:
+        self._t0: int | None = None
+        self._stamp = np.zeros(0, np.int64)
+        self._q = np.zeros((0, dof))
+        self._qd = np.zeros((0, dof))
+        self._measured = np.zeros(0, bool)
+        self._history = 0
+
+    @property
+    def pending(self) -> int:
+        """Return the number of samples pushed and not yet returned."""
+        return len(self._stamp) - self._history
+
+    def push(self, stamp_ns: np.ndarray, q: np.ndarray, qd: np.ndarray,
+             measured: np.ndarray) -> None:
+        """Add samples: stamps [ns], q (N, n), q̇ (N, n; used where ``measured``)."""
+        if len(stamp_ns) and self._t0 is None:
+            self._t0 = int(stamp_ns[0])
+        self._stamp = np.concatenate([self._stamp, stamp_ns])
+        self._q = np.concatenate([self._q, q])
+        self._qd = np.concatenate([self._qd, qd])
+        self._measured = np.concatenate([self._measured, measured])
+
+    def pop(self, final: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return q, q̇, q̈ (each (F, n)) of the next F samples that can be finalised."""
+        total, start = len(self._stamp), self._history
+        if final:
+            ready = total - start
+            if ready and total < 3:
+                raise ValueError(f'need at least 3 samples to differentiate, got {total}')
+        else:
+            # q̈ at a sample needs q̇ one sample on, and an estimated q̇ needs q one more;
+            # the one-sided formula at the very start reaches one further.
+            ready = max(0, total - start - (2 if start else 3))
+        dof = self._q.shape[1]
+        if not ready:
+            return np.zeros((0, dof)), np.zeros((0, dof)), np.zeros((0, dof))
+        t = (self._stamp - self._t0) * 1e-9
+        qd = self._qd
+        if not self._measured.all():
+            qd = np.where(self._measured[:, None], qd, central_difference(t, self._q))
+        qdd = central_difference(t, qd)
+        done = slice(start, start + ready)
+        result = self._q[done], qd[done], qdd[done]
+        keep = slice(max(0, start + ready - self.HISTORY), None)
+        self._history = min(self.HISTORY, start + ready)
+        self._stamp, self._q = self._stamp[keep], self._q[keep]
+        self._qd, self._measured = self._qd[keep], self._measured[keep]
+        return result
+
+
+class _CsvWriter:
+    """One row per kept sample: time, q, q̇, q̈, then every term, per joint."""
+
+    def __init__(self, stream: IO[str], joint_names: Sequence[str], terms: Sequence[str]):
+        self.stream = stream
+        self.terms = list(terms)
+        columns = ['time'] + [f'{quantity}_{name}' for quantity in ('q', 'qd', 'qdd', *terms)
+                              for name in joint_names]
+        stream.write(','.join(columns) + '\n')
+        self._format = ','.join(['%.12g'] * (len(joint_names) * (3 + len(terms))))
+
+    def write(self, sec: np.ndarray, nanosec: np.ndarray, q: np.ndarray, qd: np.ndarray,
+              qdd: np.ndarray, dynamics: Dynamics) -> None:
+        values = np.hstack([q, qd, qdd, *(getattr(dynamics, t) for t in self.terms)])
+        fmt = self._format
+        self.stream.writelines(f'{s}.{ns:09d},{fmt % tuple(row)}\n' for s, ns, row
+                               in zip(sec.tolist(), nanosec.tolist(), values.tolist()))
+
+
+@dataclass
+class Summary:
+    """What a run did."""
+
+    messages: int = 0
+    samples: int = 0
+    dropped: Counter = field(default_factory=Counter)
+    estimated_velocity: int = 0
+    fast_decoded: int = 0
+    seconds: float = 0.0
+
+    def line(self, output: Path, storage: str) -> str:
+        """Return the one-line summary printed at the end."""
+        dropped = sum(self.dropped.values())
+        reasons = ', '.join(f'{count} {reason}' for reason, count in self.dropped.most_common())
+        rate = self.samples / self.seconds if self.seconds > 0 else 0.0
+        text = (f'{PROG}: {self.samples} samples -> {output} ({storage}), {dropped} dropped'
+                f'{f" ({reasons})" if reasons else ""}, {self.messages} messages in '
+                f'{self.seconds:.2f} s ({rate:,.0f} samples/s)')
+        if self.estimated_velocity:
+            text += f'; velocities estimated from positions for {self.estimated_velocity}'
+        return text
+
+
+class _Pending:
+    """Input messages read but not yet written (waiting for their neighbours)."""
+
+    def __init__(self, dof: int) -> None:
+        self.log_time = np.zeros(0, np.int64)
+        self.copies: list[bytes] = []
+        self.states = JointStates.empty(0, dof)
+
+    def extend(self, log_time: np.ndarray, copies: list[bytes], states: JointStates) -> None:
+        self.log_time = np.concatenate([self.log_time, log_time])
+        self.copies.extend(copies)
+        self.states = JointStates(*(np.concatenate([getattr(self.states, name),
+                                                    getattr(states, name)])
+                                    for name in JointStates.__dataclass_fields__))
+
+    def take(self, count: int) -> tuple[np.ndarray, list[bytes], JointStates]:
+        head = (self.log_time[:count], self.copies[:count],
+                JointStates(*(getattr(self.states, name)[:count]
+                              for name in JointStates.__dataclass_fields__)))
+        self.log_time, self.copies = self.log_time[count:], self.copies[count:]
+        self.states = JointStates(*(getattr(self.states, name)[count:]
+                                    for name in JointStates.__dataclass_fields__))
+        return head
+
+
+def process(source: str | Path, output: str | Path, model: RobotModel, *,
+            topic: str = JOINT_STATES_BAG, storage: str = 'mcap', csv: IO[str] | None = None,
+            progress: Callable[[int], None] | None = None, chunk: int = CHUNK) -> Summary:
+    """
+    Compute the dynamics of ``topic`` in bag ``source`` and write bag ``output``.
+
+    Writes ``output`` in place (callers stage it); on any error the partial
+    bag is left for the caller to remove.  ``csv`` receives one row per kept
+    sample; ``progress`` is called with the number of messages of each chunk.
+    Raises :class:`BagError` for a bad input or fewer than 3 usable samples.
+    """
+    began = time.perf_counter()
+    summary = Summary()
+    terms = output_terms(model)
+    dof = model.dof
+    with JointStateBag(source, topic) as bag:
+        decoder = bag.decoder(model.joint_names)
+        writer = DynamicsBagWriter(output, model.joint_names, terms, topic, bag.qos, storage)
+        try:
+            csv_writer = _CsvWriter(csv, model.joint_names, terms) if csv else None
+            derivatives = ChunkedDerivatives(dof)
+            pending = _Pending(dof)
+            last_stamp: int | None = None
+            chunks = bag.chunks(chunk)
+            while True:
+                item = next(chunks, None)
+                final = item is None
+                if not final:
+                    log_time, raws = item
+                    states = decoder.decode(raws)
+                    last_stamp = _drop_non_increasing(states, last_stamp)
+                    kept = states.status == bags.OK
+                    derivatives.push(states.stamp_ns[kept], states.position[kept],
+                                     states.velocity[kept], states.has_velocity[kept])
+                    pending.extend(log_time, bag.as_cdr(raws), states)
+                    summary.messages += len(raws)
+                    summary.estimated_velocity += int(np.count_nonzero(
+                        ~states.has_velocity[kept]))
+                    for code, count in zip(*np.unique(states.status[~kept],
+                                                      return_counts=True)):
+                        summary.dropped[bags.DROP_REASONS[int(code)]] += int(count)
+                elif summary.messages - sum(summary.dropped.values()) < 3:
+                    raise BagError(_too_few(topic, source, summary))
+                q, qd, qdd = derivatives.pop(final)
+                kept_rows = np.flatnonzero(pending.states.status == bags.OK)
+                cut = len(pending.copies) if final else (
+                    kept_rows[len(q)] if len(q) < len(kept_rows) else len(pending.copies))
+                log_time, copies, states = pending.take(cut)
+                kept = states.status == bags.OK
+                dynamics = model.inverse_dynamics(q, qd, qdd)
+                writer.write(log_time, copies, kept, states.sec[kept], states.nanosec[kept],
+                             [decoder.frame_ids[f] for f in states.frame[kept]], q, qd,
+                             {t: getattr(dynamics, t) for t in terms}, dynamics.mass_matrix)
+                if csv_writer is not None and len(q):
+                    csv_writer.write(states.sec[kept], states.nanosec[kept], q, qd, qdd,
+                                     dynamics)
+                summary.samples += len(q)
+                if progress is not None and not final:
+                    progress(len(raws))
+                if final:
+                    break
+            writer.close()
+        except BaseException:
+            writer.abort()
+            raise
+    summary.fast_decoded = decoder.fast
+    summary.seconds = time.perf_counter() - began
+    return summary
+
+
+def _drop_non_increasing(states: JointStates, last: int | None) -> int | None:
+    """Mark samples whose stamp does not exceed every earlier kept one; return the new last."""
+    valid = np.flatnonzero(states.status == bags.OK)
+    if not valid.size:
+        return last
+    stamps = states.stamp_ns[valid]
+    start = np.iinfo(np.int64).min if last is None else last
+    running = np.maximum.accumulate(np.concatenate([[start], stamps]))
+    states.status[valid[stamps <= running[:-1]]] = bags.NON_INCREASING
+    return int(running[-1])
+
+
+def _too_few(topic: str, source: str | Path, summary: Summary) -> str:
+    reasons = ', '.join(f'{n} {r}' for r, n in summary.dropped.most_common())
+    usable = summary.messages - sum(summary.dropped.values())
+    return (f'topic {topic!r} in bag {str(source)!r} has {usable} usable JointState samples '
+            f'of {summary.messages} messages (need at least 3)'
+            + (f'; dropped: {reasons}' if reasons else ''))
+
+
+# -------------------------------------------------------------------------- CLI
+
+class _Staged:
+    """Files and directories written under temporary names, renamed into place at the end."""
+
+    def __init__(self) -> None:
+        self._items: list[tuple[Path, Path]] = []
+        self._cleanup: list[Path] = []
+
+    def directory(self, target: Path) -> Path:
+        """Return a path to write ``target`` to: inside a fresh directory beside it."""
+        holder = Path(tempfile.mkdtemp(prefix=f'.{target.name}.', suffix='.partial',
+                                       dir=target.parent))
+        self._cleanup.append(holder)
+        staged = holder / target.name
+        self._items.append((staged, target))
+        return staged
+
+    def file(self, target: Path) -> Path:
+        """Return a temporary file path beside ``target`` (same suffix)."""
+        handle, name = tempfile.mkstemp(prefix=f'.{target.stem}.',
+                                        suffix=f'.partial{target.suffix}', dir=target.parent)
+        os.close(handle)
+        staged = Path(name)
+        mask = os.umask(0)
+        os.umask(mask)
+        staged.chmod(0o666 & ~mask)
+        self._cleanup.append(staged)
+        self._items.append((staged, target))
+        return staged
+
+    def commit(self) -> None:
+        """Move every staged item to its target, replacing what is there."""
+        for staged, target in self._items:
+            if target.exists() or target.is_symlink():
+                trash = Path(tempfile.mkdtemp(prefix=f'.{target.name}.', suffix='.old',
+                                              dir=target.parent))
+                self._cleanup.append(trash)
+                os.replace(target, trash / target.name)
+            os.replace(staged, target)
+
+    def discard(self) -> None:
+        """Remove every temporary path left (all of them after a failure)."""
+        for path in reversed(self._cleanup):
+            if path.is_dir() and not path.is_symlink():
+                shutil.rmtree(path, ignore_errors=True)
+            elif path.exists():
+                path.unlink()
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description='Compute the inverse dynamics of a recorded JointState topic: writes '
+                    'OUTPUT, a rosbag2 bag with the input topic unchanged plus '
+                    f'{OUTPUT_NAMESPACE}/{{torque,inertia,coriolis,gravity}} (JointState, '
+                    f'term in effort; friction too when configured) and '
+                    f'{OUTPUT_NAMESPACE}/mass_matrix (Float64MultiArray), the topics of the '
+                    'live node.')
+    parser.add_argument('input', metavar='INPUT', type=Path,
+                        help='rosbag2 bag (mcap or sqlite3) or ROS 1 .bag')
+    parser.add_argument('output', metavar='OUTPUT', type=Path, help='new rosbag2 bag')
+    parser.add_argument('--topic', default=JOINT_STATES_BAG,
+                        help=f'JointState topic (default: {JOINT_STATES_BAG})')
+    parser.add_argument('--config', type=Path,
+                        help='ROS 2 params file of the robot (default: the installed '
+                             'config/prr.yaml)')
+    parser.add_argument('--storage', choices=sorted(bags.STORAGES), default='mcap',
+                        help='storage of OUTPUT (default: mcap)')
+    parser.add_argument('--csv', type=Path, metavar='FILE',
+                        help='also write one row per sample: time, q, qd, qdd, every term')
+    parser.add_argument('--plot', type=Path, metavar='FILE',
+                        help='also draw the terms per joint (.png, .pdf or .svg)')
+    parser.add_argument('--quiet', action='store_true',
+                        help='no progress bar and no summary line')
+    parser.add_argument('--overwrite', action='store_true',
+                        help='replace OUTPUT (and the --csv/--plot files) if they exist')
+    return parser
+
+
+def _check_paths(args: argparse.Namespace) -> None:
+    """Refuse outputs that exist, clash with the input or cannot be created (BagError)."""
+    source = args.input
+    if not source.exists():
+        raise BagError(f'input bag {str(source)!r} does not exist')
+    if args.topic.startswith(OUTPUT_NAMESPACE + '/'):
+        raise BagError(f'--topic {args.topic!r} is one of the output topics')
+    if args.output.suffix == '.bag':
+        raise BagError(f'OUTPUT {str(args.output)!r}: a name ending in .bag means a ROS 1 '
+                       'bag; OUTPUT is a rosbag2 bag')
+    if args.plot is not None and args.plot.suffix.lower() not in PLOT_FORMATS:
+        raise BagError(f'--plot {str(args.plot)!r} must end in {", ".join(PLOT_FORMATS)}')
+    resolved = source.resolve()
+    targets = [('OUTPUT', args.output), ('--csv', args.csv), ('--plot', args.plot)]
+    for label, target in targets:
+        if target is None:
+            continue
+        where = target.resolve()
+        if where == resolved or resolved in where.parents or where in resolved.parents:
+            raise BagError(f'{label} {str(target)!r} would overwrite the input bag')
+        if (target.exists() or target.is_symlink()) and not args.overwrite:
+            raise BagError(f'{label} {str(target)!r} exists (use --overwrite to replace it)')
+        if not target.parent.is_dir():
+            raise BagError(f'{label} {str(target)!r}: directory {str(target.parent)!r} '
+                           'does not exist')
+    names = [t.resolve() for _, t in targets if t is not None]
+    if len(set(names)) != len(names):
+        raise BagError('OUTPUT, --csv and --plot must be different paths')
+
+
+def _progress_bar(total: int, quiet: bool):
+    if quiet or not sys.stderr.isatty():
+        return None
+    from tqdm import tqdm
+    return tqdm(total=total, unit='msg', unit_scale=True, desc=PROG, leave=False)
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, handled as an interrupt so that temporary files are removed."""
+
+
+def _terminate(signum: int, frame: object) -> None:
+    raise _Terminated()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line tool; return the exit code."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    try:
+        model = load_model(args.config)
+    except ConfigError as error:
+        print(f'{PROG}: error: {error}', file=sys.stderr)
+        return 2
+    staged = _Staged()
+    bar = None
+    previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        _check_paths(args)
+        with JointStateBag(args.input, args.topic) as bag:
+            total = bag.message_count
+        output = staged.directory(args.output)
+        bar = _progress_bar(total, args.quiet)
+        csv_path = staged.file(args.csv) if args.csv else None
+        with (open(csv_path, 'w', encoding='utf-8', newline='') if csv_path
+              else nullcontext()) as csv:
+            summary = process(args.input, output, model, topic=args.topic,
+                              storage=args.storage, csv=csv,
+                              progress=bar.update if bar is not None else None)
+        if bar is not None:
+            bar.close()
+            bar = None
+        if args.plot is not None:
+            from .plot_dynamics import plot_bag
+            plot_bag(output, staged.file(args.plot), config=args.config)
+        staged.commit()
+    except BagError as error:
+        print(f'{PROG}: error: {error}', file=sys.stderr)
+        return 1
+    except ConfigError as error:
+        print(f'{PROG}: error: {error}', file=sys.stderr)
+        return 2
+    except OSError as error:
+        print(f'{PROG}: error: {error.strerror or error}'
+              f'{f": {error.filename}" if error.filename else ""}', file=sys.stderr)
+        return 1
+    except KeyboardInterrupt as interrupt:
+        if bar is not None:
+            bar.close()
+        print(f'{PROG}: {"terminated" if isinstance(interrupt, _Terminated) else "interrupted"}'
+              f'; nothing written to {str(args.output)!r}', file=sys.stderr)
+        return 143 if isinstance(interrupt, _Terminated) else 130
+    finally:
+        if bar is not None:
+            bar.close()
+        staged.discard()
+        signal.signal(signal.SIGTERM, previous)
+    if not args.quiet:
+        print(summary.line(args.output, args.storage))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
