@@ -26,6 +26,7 @@ setup(
             'dynamics_table = prr_dynamics_ros.dynamics_table:main',
             'process_bag = prr_dynamics_ros.process_bag:main',
             'plot_dynamics = prr_dynamics_ros.plot_dynamics:main',
+            'symbolic = prr_dynamics_ros.symbolic:main',
         ],
     },
 )
