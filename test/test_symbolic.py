@@ -102,6 +102,7 @@ def test_json_has_the_keys_shapes_and_symbols_of_the_issue(closed_json):
     used = set().union(*(e.free_symbols for v in closed_json.values() for e in parse(v).ravel()))
     assert used <= set(NAMES.values())
     assert NAMES['q1'] not in used  # sliding along z0 changes no dynamics
+    assert NAMES['a3'] not in used  # nothing lies beyond the COM of link 3
     assert closed_json['G'][2] == 'g*lc3*m3*sin(q2 + q3)'
     assert closed_json['G'][0] == '0'
 
