@@ -29,9 +29,11 @@ from typing import Any, Iterator, Mapping, Sequence
 import numpy as np
 from rosbags.highlevel import AnyReader
 from rosbags.interfaces import ConnectionExtRosbag2
-from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
+from rosbags.rosbag2 import ReaderError, StoragePlugin, Writer, WriterError
+from rosbags.rosbag2.reader import DirectoryReader
 from rosbags.rosbag2.storage_mcap import (
-    McapWriter, PendingChunk, write_record, write_string, write_uint32, write_uint64)
+    decompress, McapReader, McapWriter, PendingChunk, read_exact, write_record, write_string,
+    write_uint32, write_uint64)
 from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
@@ -376,6 +378,73 @@ def read_chunks(reader: AnyReader, path: Path, connections: Sequence[Any], size:
         yield batch
 
 
+def _mcap_storages(reader: AnyReader) -> list[McapReader] | None:
+    """Return the mcap storages of a plain (not per-message compressed) rosbag2 bag, or None."""
+    if not reader.is2 or len(reader.readers) != 1:
+        return None
+    storage = getattr(reader.readers[0], 'storage', None)
+    if isinstance(storage, McapReader):
+        return [storage]
+    if (isinstance(storage, DirectoryReader) and storage.metadata.compression_mode != 'message'
+            and storage.storages and all(isinstance(s, McapReader) for s in storage.storages)):
+        return list(storage.storages)
+    return None
+
+
+def _mcap_plan(storages: Sequence[McapReader], topic: str
+               ) -> list[tuple[McapReader, set[int], list[Any]]] | None:
+    """Return the chunks holding ``topic`` per storage, if they can be read one after another."""
+    plan = []
+    for storage in storages:
+        ids = {c.id for c in storage.connections if c.topic == topic}
+        if not ids:
+            continue
+        chunks = sorted((c for c in storage.chunks if any(c.channel_count.get(i) for i in ids)),
+                        key=lambda c: (c.message_start_time, c.chunk_start_offset))
+        expected = sum(c.msgcount for c in storage.connections if c.id in ids)
+        counted = sum(c.channel_count.get(i, 0) for c in chunks for i in ids)
+        if counted != expected or any(a.message_end_time > b.message_start_time
+                                      for a, b in zip(chunks, chunks[1:])):
+            return None
+        plan.append((storage, ids, chunks))
+    return plan
+
+
+_RECORD = struct.Struct('<BQ').unpack_from
+_MESSAGE = struct.Struct('<HIQ').unpack_from
+
+
+def _mcap_chunk(storage: McapReader, chunk: Any, ids: set[int]
+                ) -> tuple[np.ndarray, list[bytes]]:
+    """Return (log times, raw messages) of channels ``ids`` in one chunk, in log order."""
+    bio = storage.bio
+    bio.seek(chunk.chunk_start_offset + 9 + 24)
+    crc = int.from_bytes(read_exact(bio, 4), 'little')
+    bio.seek(chunk.chunk_start_offset + 9 + 40 + len(chunk.compression))
+    data = decompress(read_exact(bio, chunk.compressed_size), chunk.compression,
+                      chunk.uncompressed_size, crc)
+    times: list[int] = []
+    raws: list[bytes] = []
+    pos, end = 0, len(data)
+    while pos + 9 <= end:
+        opcode, length = _RECORD(data, pos)
+        if opcode == 0x05:
+            if length < 22 or pos + 9 + length > end:
+                raise ReaderError(f'Invalid message record length {length}.')
+            channel, _, time = _MESSAGE(data, pos + 9)
+            if channel in ids:
+                times.append(time)
+                raws.append(data[pos + 31:pos + 9 + length])
+        pos += 9 + length
+    if pos != end:
+        raise ReaderError('Chunk records exceed the chunk.')
+    stamps = np.array(times, np.int64)
+    if np.any(stamps[1:] < stamps[:-1]):
+        order = np.argsort(stamps, kind='stable')
+        stamps, raws = stamps[order], [raws[i] for i in order]
+    return stamps, raws
+
+
 class JointStateBag:
     """
     A bag opened for reading one JointState topic.
@@ -399,6 +468,8 @@ class JointStateBag:
         self.message_count = int(info.msgcount)
         self.ros1 = not self._reader.is2
         self.typestore = self._reader.typestore
+        #: Whether :meth:`chunks` took the fast mcap path.
+        self.fast_read = False
         #: QoS profiles the recording's publishers offered (rosbag2 only).
         self.qos = [profile for c in self.connections if isinstance(c.ext, ConnectionExtRosbag2)
                     for profile in c.ext.offered_qos_profiles]
@@ -408,10 +479,38 @@ class JointStateBag:
         return JointStateDecoder(joint_names, self.typestore, ros1=self.ros1)
 
     def chunks(self, size: int) -> Iterator[tuple[np.ndarray, list[bytes]]]:
-        """Yield (log times [ns], raw messages) of the topic, ``size`` at a time, in log order."""
-        for batch in read_chunks(self._reader, self.path, self.connections, size):
-            yield (np.fromiter((t for _, t, _ in batch), np.int64, len(batch)),
-                   [raw for _, _, raw in batch])
+        """
+        Yield (log times [ns], raw messages) of the topic, about ``size`` at a time, in log order.
+
+        Indexed mcap files whose chunks do not overlap in time are read
+        chunk by chunk with a tight record loop (rosbags still reads the
+        summary, decompresses and checks CRCs); everything else goes through
+        the rosbags reader.
+        """
+        storages = _mcap_storages(self._reader)
+        plan = _mcap_plan(storages, self.topic) if storages else None
+        if plan is None:
+            for batch in read_chunks(self._reader, self.path, self.connections, size):
+                yield (np.fromiter((t for _, t, _ in batch), np.int64, len(batch)),
+                       [raw for _, _, raw in batch])
+            return
+        self.fast_read = True
+        times: list[np.ndarray] = []
+        raws: list[bytes] = []
+        for storage, ids, chunks in plan:
+            for chunk in chunks:
+                try:
+                    more_times, more_raws = _mcap_chunk(storage, chunk, ids)
+                except Exception as error:   # corrupt or truncated chunk
+                    raise BagError(f'cannot read bag {str(self.path)!r}: {_describe(error)}'
+                                   ) from None
+                times.append(more_times)
+                raws += more_raws
+                if len(raws) >= size:
+                    yield np.concatenate(times), raws
+                    times, raws = [], []
+        if raws:
+            yield np.concatenate(times), raws
 
     def as_cdr(self, raws: Sequence[bytes]) -> list[bytes]:
         """Return the messages in ROS 2 CDR (unchanged for rosbag2, converted for ROS 1)."""
