@@ -151,8 +151,7 @@ def main() -> int:
               f'{args.storage}, {size / 1e6:.0f} MB), generated in '
               f'{time.perf_counter() - began:.1f} s')
 
-        elapsed, peak, summary = run_process_bag(source, tmp_path / 'output',
-                                                        args.storage)
+        elapsed, peak, summary = run_process_bag(source, tmp_path / 'output', args.storage)
         out_size = sum(f.stat().st_size for f in (tmp_path / 'output').iterdir())
         rate = count / elapsed
         print(f'process_bag end to end: {elapsed:.2f} s, {rate:,.0f} samples/s, peak RSS '
