@@ -11,13 +11,14 @@ origin O_i and shifted to the joint axis for τ_i; with Siciliano's frames
 (the joint axis through O_{i−1}) this is his μ_i exactly.  The general
 ``origin · motion · tip`` joint of :mod:`.chain` also covers URDF robots.
 
-The breakdown τ = B(q)·q̈ + C(q, q̇)·q̇ + G(q) (+ friction) comes from further
-passes of the same recursion: G = RNEA(q, 0, 0) with gravity, C·q̇ = RNEA(q,
-q̇, 0) without gravity, and column j of B = RNEA(q, 0, e_j) without gravity.
-τ itself is one full pass, so τ − (B·q̈ + C·q̇ + G) is a real consistency check.
+The breakdown τ = B(q)·q̈ + C(q, q̇)·q̇ + G(q) (+ friction): C·q̇ = RNEA(q, q̇,
+0) without gravity; B(q) by the composite rigid body algorithm and G(q) from
+the same composite bodies (:func:`composite_dynamics`), and τ is the sum of
+the terms.  Each term has its own oracle in the tests (a Lagrangian model,
+Pinocchio), and :func:`rnea_recursion` run directly gives τ in one pass.
 
-The recursion is written once over scalars and traced (:mod:`.tracing`) into
-straight-line code per robot, which runs on floats for one sample and on
+The algorithms are written once over scalars and traced (:mod:`.tracing`)
+into straight-line code per robot, which runs on floats for one sample and on
 numpy arrays, chunk by chunk, for a batch.
 """
 
@@ -175,6 +176,113 @@ def rnea_recursion(chain: SerialChain, q: Sequence[Scalar], qd: Sequence[Scalar]
     return tau
 
 
+def _joint_geometry(joint: Joint, q: Scalar) -> tuple[Mat, Vec, Vec, Vec]:
+    """
+    R_i^{i−1}, the axis z, J→O_i and O_{i−1}→O_i of joint ``i``.
+
+    The axis z and the vector from the joint point J to the origin O_i are
+    in frame i; O_{i−1}→O_i is in frame i−1.
+    """
+    rot = _rotation(joint, q)
+    z = _consts(joint.tip.rotation.T @ joint.axis)
+    tip_offset = _consts(joint.tip.rotation.T @ joint.tip.translation)
+    origin = _consts(joint.origin.translation)
+    if joint.type == 'revolute':
+        return rot, z, tip_offset, _plus(origin, _apply(rot, tip_offset))
+    moved = _plus(tip_offset, _scale(q, z))
+    return rot, z, _plus(_apply_t(rot, origin), moved), _plus(origin, _apply(rot, moved))
+
+
+def _sym_apply(m: Mat, v: Vec) -> Vec:
+    return tuple(_dot(row, v) for row in m)
+
+
+def _rotate_inertia(rot: Mat, inertia: Mat) -> Mat:
+    """R·I·Rᵀ for a symmetric I, computing the upper triangle only."""
+    left = tuple(tuple(_dot(rot[a], tuple(inertia[k][b] for k in range(3))) for b in range(3))
+                 for a in range(3))
+    upper = {(a, b): _dot(left[a], rot[b]) for a in range(3) for b in range(a, 3)}
+    return tuple(tuple(upper[min(a, b), max(a, b)] for b in range(3)) for a in range(3))
+
+
+def _shift_inertia(inertia: Mat, mass: Scalar, first: Vec, p: Vec) -> Mat:
+    """
+    Rotational inertia about O' of a body known about O, where p = O'→O.
+
+    ``first`` is the first moment of mass about O (mass × O→COM); all in one frame.
+    I_O' = I_O + m(|p|²·1 − p·pᵀ) + 2(p·h)·1 − (h·pᵀ + p·hᵀ).
+    """
+    diagonal = _plus((mass * _dot(p, p),) * 3, (2.0 * _dot(p, first),) * 3)
+    out = {}
+    for a in range(3):
+        for b in range(a, 3):
+            term = inertia[a][b] - mass * p[a] * p[b] - (first[a] * p[b] + p[a] * first[b])
+            out[a, b] = term + diagonal[a] if a == b else term
+    return tuple(tuple(out[min(a, b), max(a, b)] for b in range(3)) for a in range(3))
+
+
+def composite_dynamics(chain: SerialChain, q: Sequence[Scalar],
+                       gravity: Vec) -> tuple[list[list[Scalar]], list[Scalar]]:
+    """
+    Mass matrix B(q) and gravity torques G(q) from composite bodies, over scalars.
+
+    The composite rigid body algorithm: the composite body of link i (links
+    i..n) is carried as mass, first moment and rotational inertia about O_i in
+    frame i.  Column i of B is the wrench that accelerating joint i alone
+    needs, carried down the chain as in the backward pass of
+    :func:`rnea_recursion`; G_i is the joint's share of the weight of the
+    composite body (``gravity`` g_0 in the base frame, m/s²).  Works on
+    floats, arrays or traced symbols alike.
+    """
+    n = chain.dof
+    geometry = [_joint_geometry(joint, qi) for joint, qi in zip(chain.joints, q)]
+    weight = [gravity]
+    for rot, _, _, _ in geometry:
+        weight.append(_apply_t(rot, weight[-1]))
+    bmat: list[list[Scalar]] = [[0.0] * n for _ in range(n)]
+    grav: list[Scalar] = [0.0] * n
+    mass: Scalar = 0.0
+    first: Vec = (0.0, 0.0, 0.0)
+    inertia: Mat = ((0.0,) * 3,) * 3
+    for i in reversed(range(n)):
+        link = chain.joints[i].link
+        com = link.com
+        own = link.inertia + link.mass * (float(com @ com) * np.eye(3) - np.outer(com, com))
+        own_first = _consts(link.mass * com)
+        if i == n - 1:
+            mass, first, inertia = link.mass, own_first, _consts(own)
+        else:
+            rot, _, _, p = geometry[i + 1]
+            moved = _apply(rot, first)
+            shifted = _shift_inertia(_rotate_inertia(rot, inertia), mass, moved, p)
+            first = _plus(own_first, moved, _scale(mass, p))
+            mass = mass + link.mass
+            inertia = tuple(tuple(float(own[a, b]) + shifted[a][b] for b in range(3))
+                            for a in range(3))
+        _, z, offset, _ = geometry[i]
+        g = weight[i + 1]
+        if chain.joints[i].type == 'revolute':
+            velocity = _cross(z, offset)
+            force = _plus(_scale(mass, velocity), _cross(z, first))
+            moment = _plus(_sym_apply(inertia, z), _cross(first, velocity))
+            grav[i] = -_dot(_cross(_plus(first, _scale(mass, offset)), g), z)
+        else:
+            force, moment = _scale(mass, z), _cross(first, z)
+            grav[i] = -(mass * _dot(g, z))
+        for j in range(i, -1, -1):
+            _, zj, offset_j, _ = geometry[j]
+            if j < i:
+                rot, _, _, p = geometry[j + 1]
+                force = _apply(rot, force)
+                moment = _plus(_apply(rot, moment), _cross(p, force))
+            if chain.joints[j].type == 'revolute':
+                entry = _dot(_plus(moment, _cross(offset_j, force)), zj)
+            else:
+                entry = _dot(force, zj)
+            bmat[j][i] = bmat[i][j] = entry
+    return bmat, grav
+
+
 @dataclass(frozen=True)
 class _Kernels:
     single: Callable
@@ -189,13 +297,10 @@ def _trace_breakdown(chain: SerialChain) -> _Kernels:
     zeros = [0.0] * n
     gravity = _consts(chain.gravity)
     no_gravity = (0.0, 0.0, 0.0)
-    tau = rnea_recursion(chain, q, qd, qdd, gravity)
-    grav = rnea_recursion(chain, q, zeros, zeros, gravity)
     cor = rnea_recursion(chain, q, qd, zeros, no_gravity)
-    columns = [rnea_recursion(chain, q, zeros, [1.0 if k == j else 0.0 for k in range(n)],
-                              no_gravity) for j in range(n)]
-    mass = [[columns[j][i] for j in range(n)] for i in range(n)]
+    mass, grav = composite_dynamics(chain, q, gravity)
     inertia = [_sum(mass[i][j] * qdd[j] for j in range(n)) for i in range(n)]
+    tau = [inertia[i] + cor[i] + grav[i] for i in range(n)]
     outputs = [*tau, *inertia, *cor, *grav, *(m for row in mass for m in row)]
     arguments = [*q, *qd, *qdd]
     single = tracing.compile_function(trace, arguments, outputs, batch=False)
@@ -261,9 +366,12 @@ class InverseDynamics:
         vectors = np.empty((4, count, n))
         mass = np.empty((count, n, n))
         flat_mass = mass.reshape(count, n * n)
+        work = np.empty((self._kernels.batch.slots, min(CHUNK, count)))
         for start in range(0, count, CHUNK):
             stop = min(start + CHUNK, count)
-            out = self._kernels.batch(*q[start:stop].T, *qd[start:stop].T, *qdd[start:stop].T)
+            columns = np.concatenate((q[start:stop], qd[start:stop], qdd[start:stop]), axis=1).T
+            out = self._kernels.batch(*np.ascontiguousarray(columns),
+                                      work=work[:, :stop - start])
             for k in range(4 * n):
                 vectors[k // n, start:stop, k % n] = out[k]
             for k in range(n * n):

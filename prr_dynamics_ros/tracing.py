@@ -118,6 +118,8 @@ def sub(a: Scalar, b: Scalar) -> Scalar:
         return 0.0
     if isinstance(b, Sym) and b.neg_of is not None:
         return add(a, b.neg_of)
+    if isinstance(a, Sym) and a.neg_of is not None:
+        return neg(add(a.neg_of, b))
     return _trace_of(a, b).emit('-', a, b)
 
 
@@ -138,6 +140,13 @@ def mul(a: Scalar, b: Scalar) -> Scalar:
             return mul(a.neg_of, -b)
         if a.scaled is not None:
             return mul(a.scaled[0], a.scaled[1] * b)
+    elif a.neg_of is not None and b.neg_of is not None:
+        return mul(a.neg_of, b.neg_of)
+    elif a.neg_of is not None:
+        # (-x)·y = -(x·y): the sign moves on, to be absorbed by an addition.
+        return neg(mul(a.neg_of, b))
+    elif b.neg_of is not None:
+        return neg(mul(a, b.neg_of))
     return _trace_of(a, b).emit('*', a, b)
 
 
@@ -171,16 +180,23 @@ def _operand(value: Scalar) -> str:
     return f'({text})' if text.startswith('-') else text
 
 
+_UFUNCS = {'+': 'add', '-': 'subtract', '*': 'multiply', 'neg': 'negative', 'sin': 'sin',
+           'cos': 'cos'}
+
+
 def compile_function(trace: Trace, arguments: Sequence[Sym],
                      outputs: Sequence[Scalar], *, batch: bool) -> Callable:
     """
     Build a function of ``arguments`` returning the tuple ``outputs``.
 
-    With ``batch`` the function works on numpy arrays (``np.sin``), computes
-    in place into an operand's array where that operand is not used again, and
-    frees each temporary after its last use, which keeps memory flat on big
-    batches; otherwise it works on floats (``math.sin``).  Outputs that folded
-    to constants are returned as floats in both cases.
+    Without ``batch`` the function works on floats (``math.sin``).  With
+    ``batch`` it works on equal-length numpy arrays and writes every result
+    into a row of one preallocated 2-D work array (numpy ufuncs with ``out``),
+    a row being reused as soon as its value is dead: no allocation per
+    operation, and a working set that stays in cache.  The batch function
+    takes an optional keyword ``work``, an array of shape (``kernel.slots``,
+    length) to reuse across calls; returned arrays are rows of it.  Outputs
+    that folded to constants are returned as floats in both cases.
     """
     needed = {o.name for o in outputs if isinstance(o, Sym)}
     kept = []
@@ -189,45 +205,57 @@ def compile_function(trace: Trace, arguments: Sequence[Sym],
             kept.append((name, op, args))
             needed.update(a.name for a in args if isinstance(a, Sym))
     kept.reverse()
-    final = {o.name for o in outputs if isinstance(o, Sym)}
-    last_use: dict[str, int] = {}
-    for index, (_, _, args) in enumerate(kept):
-        for arg in args:
-            if isinstance(arg, Sym) and arg.name.startswith('t') and arg.name not in final:
-                last_use[arg.name] = index
-    dies_at: dict[int, list[str]] = {}
-    for temp, index in last_use.items():
-        dies_at.setdefault(index, []).append(temp)
-    store: dict[str, str] = {}  # traced name -> the variable that holds its value
-
-    def var(value: Scalar) -> str:
-        return store.get(value.name, value.name) if isinstance(value, Sym) else _operand(value)
-
-    body = []
-    for index, (name, op, args) in enumerate(kept):
-        dying = set(dies_at.get(index, ()))
-        reused = None
-        if batch and op in ('+', '-', '*'):
-            a, b = args
-            if isinstance(a, Sym) and a.name in dying:
-                reused, other = a, b
-            elif op != '-' and isinstance(b, Sym) and b.name in dying:
-                reused, other = b, a
-        if reused is not None:
-            # The operand dies here: compute in place into its array, no allocation.
-            body.append(f'    {var(reused)} {op}= {var(other)}')
-            store[name] = var(reused)
-            dying.discard(reused.name)
-        else:
-            body.append(f'    {name} = ' + _FORMATS[op].format(*map(var, args)))
-        if batch and dying:
-            body.append('    del ' + ', '.join(sorted(var(Sym(trace, d)) for d in dying)))
-    result = ', '.join(var(o) for o in outputs)
-    source = '\n'.join([f"def kernel({', '.join(a.name for a in arguments)}):",
-                        *body, f'    return ({result},)'])
-    namespace = {'sin': np.sin, 'cos': np.cos} if batch else {'sin': math.sin, 'cos': math.cos}
+    names = ', '.join(a.name for a in arguments)
+    if batch:
+        body, slots = _batch_body(kept, outputs)
+        header = [f'def kernel({names}, *, work=None):',
+                  '    if work is None:',
+                  f'        work = empty(({slots}, broadcast({names}).size))',
+                  *([f"    {', '.join(f'w{k}' for k in range(slots))}, = work"] if slots else [])]
+        namespace = {'sin': np.sin, 'cos': np.cos, 'empty': np.empty,
+                     'broadcast': np.broadcast, **{f: getattr(np, f) for f in _UFUNCS.values()}}
+    else:
+        body = [f'    {name} = ' + _FORMATS[op].format(*map(_operand, args))
+                for name, op, args in kept]
+        body.append(f"    return ({', '.join(map(_operand, outputs))},)")
+        header, slots = [f'def kernel({names}):'], 0
+        namespace = {'sin': math.sin, 'cos': math.cos}
+    source = '\n'.join([*header, *body])
     exec(compile(source, f'<traced kernel, {len(kept)} operations>', 'exec'), namespace)
     kernel = namespace['kernel']
     kernel.source = source
     kernel.operations = len(kept)
+    kernel.slots = slots
     return kernel
+
+
+def _batch_body(kept: list, outputs: Sequence[Scalar]) -> tuple[list[str], int]:
+    """Emit ufunc calls into work rows ``w<k>``; return the lines and the row count."""
+    final = {o.name for o in outputs if isinstance(o, Sym)}
+    last_use: dict[str, int] = {}
+    for index, (_, _, args) in enumerate(kept):
+        for arg in args:
+            if isinstance(arg, Sym):
+                last_use[arg.name] = index
+    row: dict[str, str] = {}  # traced name -> its work row
+    free: list[str] = []
+    count = 0
+
+    def operand(value: Scalar) -> str:
+        return row.get(value.name, value.name) if isinstance(value, Sym) else _operand(value)
+
+    body = []
+    for index, (name, op, args) in enumerate(kept):
+        operands = ', '.join(map(operand, args))
+        for arg in args:  # an operand dead after this operation gives its row back
+            if (isinstance(arg, Sym) and arg.name in row and arg.name not in final
+                    and last_use[arg.name] == index and row[arg.name] not in free):
+                free.append(row[arg.name])
+        if free:
+            target = free.pop()
+        else:
+            target, count = f'w{count}', count + 1
+        row[name] = target
+        body.append(f'    {_UFUNCS[op]}({operands}, {target})')
+    body.append(f"    return ({', '.join(map(operand, outputs))},)")
+    return body, count
