@@ -24,6 +24,8 @@ setup(
     entry_points={
         'console_scripts': [
             'dynamics_table = prr_dynamics_ros.dynamics_table:main',
+            'inverse_dynamics_node = prr_dynamics_ros.node:main',
+            'trajectory_publisher = prr_dynamics_ros.trajectory_publisher:main',
             'process_bag = prr_dynamics_ros.process_bag:main',
             'plot_dynamics = prr_dynamics_ros.plot_dynamics:main',
             'symbolic = prr_dynamics_ros.symbolic:main',

@@ -35,7 +35,10 @@ ROBOT_PARAMETERS = (
 )
 #: Other parameters a params file for the node may hold; the offline tools
 #: accept and ignore them.  The node adds its own settings here.
-NODE_PARAMETERS: set[str] = {'use_sim_time'}
+NODE_PARAMETERS: set[str] = {
+    'use_sim_time', 'start_type_description_service', 'input_qos_depth', 'output_qos_depth',
+    'max_gap', 'acceleration_cutoff', 'record_bag', 'record_storage', 'warn_throttle_period',
+    'executor'}
 
 
 class ConfigError(ValueError):

@@ -1,0 +1,291 @@
+"""
+``inverse_dynamics_node``: JointState in; torque, its terms and B(q) out.
+
+Subscribes to ``joint_states`` (relative, so it can be remapped), matches the
+joints by name, estimates q̈ (and q̇ when the input has no velocities) with a
+causal O(dt²) backward difference over the header stamps, and publishes, with
+the input's header, ``~/torque``, ``~/inertia``, ``~/coriolis``,
+``~/gravity`` (``~/friction`` when friction is configured) as JointState and
+``~/mass_matrix`` as Float64MultiArray (conventions: :mod:`.messages`).
+With ``record_bag`` set it also writes its input and outputs to a bag.
+
+Parameters: every robot parameter of ``config/prr.yaml`` (defaults from the
+installed copy) and the node settings in :data:`NODE_SETTINGS`.
+"""
+
+from __future__ import annotations
+
+import array
+import math
+import sys
+import time
+from typing import Any, Callable, Sequence
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from . import live, model as robot, topics
+from .messages import OutputMessages
+from .recording import STORAGES, BagRecorder, RecordingError
+
+#: Node settings and their defaults (the robot parameters come from the config).
+NODE_SETTINGS: dict[str, Any] = {
+    'input_qos_depth': 100,       # history depth of the joint_states subscription
+    'output_qos_depth': 100,      # history depth of each output publisher
+    'max_gap': 0.5,               # s: a longer gap between stamps restarts the estimators
+    'acceleration_cutoff': 0.0,   # Hz: low-pass on the estimated q̈ (0 = off)
+    'record_bag': '',             # bag directory to record to ('' = off); must not exist
+    'record_storage': 'mcap',     # mcap or sqlite3
+    'warn_throttle_period': 5.0,  # s between two warnings of the same kind
+    'executor': 'events',         # events (rclpy.experimental.EventsExecutor) or single_threaded
+}
+EXECUTORS = ('events', 'single_threaded')
+#: Exit code for invalid parameters (as the other tools).
+EXIT_INVALID = 2
+
+
+def plain_value(value: Any) -> Any:
+    """Parameter value as plain Python (lists instead of array.array or tuples)."""
+    return list(value) if isinstance(value, (array.array, tuple)) else value
+
+
+def _number(name: str, value: Any, low: float, strict: bool) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise robot.ConfigError(f'{name} must be a finite number, got {value!r}')
+    if value < low or (strict and value == low):
+        raise robot.ConfigError(f'{name} must be {">" if strict else ">="} {low:g}, '
+                                f'got {value!r}')
+    return float(value)
+
+
+def _depth(name: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise robot.ConfigError(f'{name} must be an integer >= 1, got {value!r}')
+    return value
+
+
+def _choice(name: str, value: Any, choices: Sequence[str]) -> str:
+    if value not in choices:
+        raise robot.ConfigError(f'{name} must be one of {", ".join(choices)}, got {value!r}')
+    return value
+
+
+def validate_settings(values: dict[str, Any]) -> dict[str, Any]:
+    """Check the node settings; raise :class:`model.ConfigError` naming the bad one."""
+    checked = {
+        'input_qos_depth': _depth('input_qos_depth', values['input_qos_depth']),
+        'output_qos_depth': _depth('output_qos_depth', values['output_qos_depth']),
+        'max_gap': _number('max_gap', values['max_gap'], 0.0, strict=True),
+        'acceleration_cutoff': _number('acceleration_cutoff', values['acceleration_cutoff'],
+                                       0.0, strict=False),
+        'record_storage': _choice('record_storage', values['record_storage'], tuple(STORAGES)),
+        'warn_throttle_period': _number('warn_throttle_period', values['warn_throttle_period'],
+                                        0.0, strict=False),
+        'executor': _choice('executor', values['executor'], EXECUTORS),
+    }
+    if not isinstance(values['record_bag'], str):
+        raise robot.ConfigError(f'record_bag must be a path (string), got '
+                                f'{values["record_bag"]!r}')
+    checked['record_bag'] = values['record_bag']
+    return checked
+
+
+def _has_friction(model: robot.RobotModel) -> bool:
+    return any(joint.damping or joint.friction for joint in model.chain.joints)
+
+
+class InverseDynamicsNode(Node):
+    """
+    The live inverse-dynamics node.
+
+    Construct it, then call :meth:`setup`, which validates the parameters
+    (raising :class:`model.ConfigError` or :class:`recording.RecordingError`)
+    and creates the subscription, the publishers and the recorder.
+    """
+
+    def __init__(self, node_name: str = robot.NODE_NAME, **kwargs: Any) -> None:
+        super().__init__(node_name, automatically_declare_parameters_from_overrides=True,
+                         **kwargs)
+        defaults = robot.read_parameters(robot.default_config_path())
+        defaults.update(NODE_SETTINGS)
+        flexible = ParameterDescriptor(dynamic_typing=True)
+        for name in (*robot.ROBOT_PARAMETERS, *NODE_SETTINGS):
+            if not self.has_parameter(name):
+                self.declare_parameter(name, defaults.get(name), flexible)
+        self.recorder: BagRecorder | None = None
+        self.pipeline: live.LivePipeline | None = None
+        self._last_warning: dict[str, float] = {}
+        self._restarts = 0
+        self.started = False
+
+    def parameter_values(self) -> dict[str, Any]:
+        """Every declared parameter by name (plain Python values)."""
+        names = self.list_parameters([], 0).names
+        return {name: plain_value(self.get_parameter(name).value) for name in names
+                if not name.startswith('qos_overrides.')}
+
+    def setup(self) -> None:
+        """Validate the parameters, build the model, and start the topics (and the bag)."""
+        values = self.parameter_values()
+        settings = validate_settings(values)
+        model = robot.RobotModel(robot.prr_chain(robot.validate_parameters(
+            {name: value for name, value in values.items() if name not in NODE_SETTINGS})))
+        self.settings, self.model = settings, model
+        self.pipeline = live.LivePipeline(model, settings['max_gap'],
+                                          settings['acceleration_cutoff'])
+        terms = [t for t in topics.TERMS if t != 'friction' or _has_friction(model)]
+        self.outputs = OutputMessages(model.joint_names, terms)
+        depth = settings['output_qos_depth']
+        self._publications = [
+            (self.create_publisher(JointState, f'~/{term}', QoSProfile(depth=depth)),
+             self.outputs.joint_states[term]) for term in terms]
+        self._publications.append(
+            (self.create_publisher(Float64MultiArray, f'~/{topics.MASS_MATRIX}',
+                                   QoSProfile(depth=depth)), self.outputs.mass_matrix))
+        self.subscription = self.create_subscription(
+            JointState, topics.JOINT_STATES, self._on_joint_state,
+            QoSProfile(depth=settings['input_qos_depth']))
+        if settings['record_bag']:
+            self._start_recording(settings['record_bag'], settings['record_storage'])
+        self.add_on_set_parameters_callback(self._refuse_changes)
+        self.get_logger().info(
+            f'inverse dynamics of {model.dof} joints {model.joint_names}: '
+            f'{self.subscription.topic_name} -> '
+            f'{", ".join(p.topic_name for p, _ in self._publications)}'
+            + (f'; recording to {self.recorder.path}' if self.recorder else ''))
+        self.started = True
+
+    def _start_recording(self, path: str, storage: str) -> None:
+        try:
+            self.recorder = BagRecorder(path, storage)
+        except RecordingError as error:
+            raise RecordingError(f'record_bag: {error}') from None
+        self._input_connection = self.recorder.add_topic(
+            self.subscription.topic_name, topics.JOINT_STATE_TYPE,
+            self.settings['input_qos_depth'])
+        self._recordings = [
+            (self.recorder.add_topic(publisher.topic_name,
+                                     topics.MASS_MATRIX_TYPE if message is self.outputs.mass_matrix
+                                     else topics.JOINT_STATE_TYPE,
+                                     self.settings['output_qos_depth']), message)
+            for publisher, message in self._publications]
+
+    def _refuse_changes(self, parameters: list[rclpy.parameter.Parameter]) -> SetParametersResult:
+        for parameter in parameters:
+            if parameter.name != 'use_sim_time':
+                return SetParametersResult(
+                    successful=False,
+                    reason=f'{parameter.name} is read at start: restart the node to change it')
+        return SetParametersResult(successful=True)
+
+    def _on_joint_state(self, message: JointState) -> None:
+        recorder = self.recorder
+        if recorder is not None:
+            received = self.get_clock().now().nanoseconds
+            recorder.write(self._input_connection, message, received)
+        stamp = message.header.stamp
+        result = self.pipeline.process(stamp.sec * 1_000_000_000 + stamp.nanosec,
+                                       message.name, message.position, message.velocity)
+        if result.__class__ is live.LiveSample:
+            self.outputs.fill(message.header, result.q, result.qd, result.terms,
+                              result.mass_matrix)
+            for publisher, output in self._publications:
+                publisher.publish(output)
+            if recorder is not None:
+                for connection, output in self._recordings:
+                    recorder.write(connection, output, received)
+        elif result is not None:
+            self._warn(result, message)
+        if self.pipeline.restarts != self._restarts:
+            self._restarts = self.pipeline.restarts
+            self._throttled('restart', 'estimators restarted after a gap of more than '
+                            f'{self.settings["max_gap"]:g} s between stamps (or a switch '
+                            f'between measured and estimated velocities); '
+                            f'{self._restarts} restarts so far', warning=False)
+
+    def _warn(self, reason: str, message: JointState) -> None:
+        detail = ''
+        if reason == live.MISSING_JOINT:
+            detail = f': {", ".join(self.pipeline.missing_joints(message.name))}'
+        elif reason == live.MISMATCHED_LENGTHS:
+            detail = (f': {len(message.name)} names, {len(message.position)} positions, '
+                      f'{len(message.velocity)} velocities')
+        elif reason == live.NON_INCREASING_STAMP:
+            stamp = message.header.stamp
+            detail = f': {stamp.sec}.{stamp.nanosec:09d} s'
+        self._throttled(reason, f'dropped a joint_states message ({reason}{detail}); '
+                                f'{self.pipeline.dropped[reason]} dropped for this reason')
+
+    def _throttled(self, key: str, text: str, warning: bool = True) -> None:
+        now = time.monotonic()
+        if now - self._last_warning.get(key, -math.inf) >= self.settings['warn_throttle_period']:
+            self._last_warning[key] = now
+            (self.get_logger().warning if warning else self.get_logger().info)(text)
+
+    def close(self) -> str:
+        """Close the bag (index and metadata written); return a summary of the run."""
+        summary = []
+        if self.recorder is not None and not self.recorder.closed:
+            self.recorder.close()
+            summary.append(f'closed bag {self.recorder.path}: {self.recorder.counts}')
+        if self.started:
+            dropped = {k: v for k, v in self.pipeline.dropped.items() if v}
+            summary.append(
+                f'{self.pipeline.processed} samples published, {self.pipeline.warming} '
+                f'warming up, dropped: {dropped or "none"}, restarts: {self.pipeline.restarts}')
+        return '; '.join(summary)
+
+
+def make_executor(name: str) -> rclpy.executors.Executor:
+    """Make executor ``events`` (rclpy.experimental.EventsExecutor) or ``single_threaded``."""
+    if name == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    return SingleThreadedExecutor()
+
+
+def spin(node: Node, executor: rclpy.executors.Executor,
+         until: Callable[[], bool] = lambda: False) -> None:
+    """Spin until ``until()`` is true, SIGINT/SIGTERM, or another shutdown of the context."""
+    executor.add_node(node)
+    try:
+        while rclpy.ok() and not until():
+            executor.spin_once(timeout_sec=0.2)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Run the node; exit 2 with one log line on an invalid parameter."""
+    try:
+        rclpy.init(args=args)
+    except Exception as error:  # rclpy reports bad --ros-args as RCLError
+        print(f'inverse_dynamics_node: error: {error}', file=sys.stderr)
+        return EXIT_INVALID
+    node = None
+    try:
+        try:
+            node = InverseDynamicsNode()
+            node.setup()
+        except (robot.ConfigError, RecordingError) as error:
+            logger = node.get_logger() if node else rclpy.logging.get_logger(robot.NODE_NAME)
+            logger.fatal(f'invalid parameter: {error}')
+            return EXIT_INVALID
+        spin(node, make_executor(node.settings['executor']))
+    finally:
+        if node is not None:
+            summary = node.close()
+            node.destroy_node()
+            if summary:
+                rclpy.logging.get_logger(robot.NODE_NAME).info(summary)
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,146 @@
+"""
+``trajectory_publisher``: the report's test trajectory as JointState on ``joint_states``.
+
+q1 = A1 sin t, q2 = A2 cos 2t, q3 = A3 sin 3t with their exact velocities,
+where t [s] is the node-clock time since the first message (so the first
+message is at t = 0), and each message is stamped with the node clock.
+
+Parameters: ``amplitudes`` (A1 m, A2 rad, A3 rad; default [1, 1, 1]),
+``rate`` (Hz, default 1000), ``duration`` (s; > 0: publish for t in
+[0, duration] then exit 0; 0 = until stopped), ``joint_names`` (default
+from ``config/prr.yaml``), ``frame_id`` (default ''), ``wait_for_subscribers``
+(start only once that many subscriptions are matched; default 0), and
+``executor`` (as the node's).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from typing import Any, Sequence
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from sensor_msgs.msg import JointState
+
+from . import model as robot, topics
+from .node import EXECUTORS, EXIT_INVALID, make_executor, plain_value, spin
+from .trajectory import AMPLITUDES, report_trajectory
+
+NODE_NAME = 'trajectory_publisher'
+
+
+class TrajectoryPublisher(Node):
+    """Publish the report trajectory at ``rate`` Hz; :attr:`done` once ``duration`` is over."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        joint_names = robot.read_parameters(robot.default_config_path())['joint_names']
+        flexible = ParameterDescriptor(dynamic_typing=True)
+        defaults = {'amplitudes': list(AMPLITUDES), 'rate': 1000.0, 'duration': 0.0,
+                    'joint_names': list(joint_names), 'frame_id': '',
+                    'wait_for_subscribers': 0, 'qos_depth': 100, 'executor': 'events'}
+        for name, value in defaults.items():
+            self.declare_parameter(name, value, flexible)
+        values = {name: plain_value(self.get_parameter(name).value) for name in defaults}
+        self.amplitudes = _vector('amplitudes', values['amplitudes'], 3)
+        self.rate = _positive('rate', values['rate'])
+        self.duration = _positive('duration', values['duration'], allow_zero=True)
+        names = values['joint_names']
+        if (not isinstance(names, list) or len(names) != 3
+                or not all(isinstance(n, str) and n for n in names) or len(set(names)) != 3):
+            raise robot.ConfigError(f'joint_names must be 3 distinct non-empty strings, '
+                                    f'got {names!r}')
+        self.joint_names = names
+        self.frame_id = values['frame_id']
+        if not isinstance(self.frame_id, str):
+            raise robot.ConfigError(f'frame_id must be a string, got {self.frame_id!r}')
+        self.wait_for = values['wait_for_subscribers']
+        if isinstance(self.wait_for, bool) or not isinstance(self.wait_for, int) \
+                or self.wait_for < 0:
+            raise robot.ConfigError(f'wait_for_subscribers must be an integer >= 0, '
+                                    f'got {self.wait_for!r}')
+        depth = values['qos_depth']
+        if isinstance(depth, bool) or not isinstance(depth, int) or depth < 1:
+            raise robot.ConfigError(f'qos_depth must be an integer >= 1, got {depth!r}')
+        if values['executor'] not in EXECUTORS:
+            raise robot.ConfigError(f'executor must be one of {", ".join(EXECUTORS)}, '
+                                    f'got {values["executor"]!r}')
+        self.executor_name = values['executor']
+        self.publisher = self.create_publisher(JointState, topics.JOINT_STATES,
+                                               QoSProfile(depth=depth))
+        self.start_ns: int | None = None
+        self.count = 0
+        self.done = False
+        self.timer = self.create_timer(1.0 / self.rate, self._tick)
+
+    def _tick(self) -> None:
+        if self.done:
+            return
+        now = self.get_clock().now()
+        if self.start_ns is None:
+            if self.publisher.get_subscription_count() < self.wait_for:
+                return
+            self.start_ns = now.nanoseconds
+            self.get_logger().info(
+                f'publishing q1 = {self.amplitudes[0]:g} sin t, q2 = {self.amplitudes[1]:g} '
+                f'cos 2t, q3 = {self.amplitudes[2]:g} sin 3t on {self.publisher.topic_name} '
+                f'at {self.rate:g} Hz'
+                + (f' for {self.duration:g} s' if self.duration else ''))
+        t = (now.nanoseconds - self.start_ns) * 1e-9
+        if self.duration and t > self.duration:
+            self.done = True
+            self.timer.cancel()
+            return
+        q, qd, _ = report_trajectory(t, self.amplitudes)
+        message = JointState(name=self.joint_names, position=q.tolist(), velocity=qd.tolist())
+        message.header.stamp = now.to_msg()
+        message.header.frame_id = self.frame_id
+        self.publisher.publish(message)
+        self.count += 1
+
+
+def _vector(name: str, value: Any, count: int) -> list[float]:
+    if (not isinstance(value, list) or len(value) != count
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                       and math.isfinite(v) for v in value)):
+        raise robot.ConfigError(f'{name} must be {count} finite numbers, got {value!r}')
+    return [float(v) for v in value]
+
+
+def _positive(name: str, value: Any, allow_zero: bool = False) -> float:
+    if (isinstance(value, bool) or not isinstance(value, (int, float))
+            or not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero)):
+        raise robot.ConfigError(f'{name} must be a finite number {">=" if allow_zero else ">"} 0, '
+                                f'got {value!r}')
+    return float(value)
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Publish until ``duration`` is over (exit 0) or SIGINT; exit 2 on an invalid parameter."""
+    try:
+        rclpy.init(args=args)
+    except Exception as error:  # rclpy reports bad --ros-args as RCLError
+        print(f'{NODE_NAME}: error: {error}', file=sys.stderr)
+        return EXIT_INVALID
+    node = None
+    try:
+        try:
+            node = TrajectoryPublisher()
+        except robot.ConfigError as error:
+            rclpy.logging.get_logger(NODE_NAME).fatal(f'invalid parameter: {error}')
+            return EXIT_INVALID
+        spin(node, make_executor(node.executor_name), until=lambda: node.done)
+        count = node.count
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    rclpy.logging.get_logger(NODE_NAME).info(f'published {count} messages')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
