@@ -6,10 +6,14 @@ and a 7-joint arm (Panda, fingers fixed), both loaded from example-robot-data
 URDFs, it measures in one run, on the same random states:
 
 * ``load_urdf`` (parsing and compiling the kernels);
-* ``inverse_dynamics`` on a batch (τ and every term, B(q)), best of repeats;
+* ``inverse_dynamics`` on a batch (τ and every term, B(q));
 * Pinocchio per sample: rnea + crba + computeGeneralizedGravity +
-  nonLinearEffects (the same quantities), on ``--pinocchio-samples`` states;
+  nonLinearEffects (the same quantities), on the first
+  ``--pinocchio-samples`` of the same states;
 * the latency of one single-sample ``inverse_dynamics`` call.
+
+The batch and Pinocchio runs alternate, round by round, and the best round of
+each counts, so that a load change on a shared machine hits both.
 """
 
 import argparse
@@ -39,26 +43,21 @@ def states(count: int, n: int, seed: int = 0):
     return tuple(rng.uniform(-3, 3, (count, n)) for _ in range(3))
 
 
-def bench_batch(model, count: int, repeats: int) -> float:
-    """Return the best wall time [s] of one batch call over ``repeats``."""
-    q, qd, qdd = states(count, model.dof)
-    best = float('inf')
-    for _ in range(repeats):
-        start = time.perf_counter()
-        model.inverse_dynamics(q, qd, qdd)
-        best = min(best, time.perf_counter() - start)
-    return best
+def bench_batch(model, q, qd, qdd) -> float:
+    """Return the wall time [s] of one batch call."""
+    start = time.perf_counter()
+    model.inverse_dynamics(q, qd, qdd)
+    return time.perf_counter() - start
 
 
-def bench_pinocchio(pmodel, count: int, n: int) -> float:
-    """Return the wall time [s] of the four Pinocchio calls on ``count`` samples."""
+def bench_pinocchio(pmodel, q, qd, qdd) -> float:
+    """Return the wall time [s] of the four Pinocchio calls, sample by sample."""
     import pinocchio as pin
 
     data = pmodel.createData()
-    q, qd, qdd = states(count, n)
     configurations = [configuration(pmodel, qk) for qk in q]
     start = time.perf_counter()
-    for k in range(count):
+    for k in range(len(q)):
         qk = configurations[k]
         pin.rnea(pmodel, data, qk, qd[k], qdd[k])
         pin.crba(pmodel, data, qk)
@@ -83,7 +82,7 @@ def main() -> int:
     """Run the benchmark and print figures and ratios."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument('--samples', type=int, default=500_000)
-    parser.add_argument('--pinocchio-samples', type=int, default=100_000)
+    parser.add_argument('--pinocchio-samples', type=int, default=50_000)
     parser.add_argument('--repeats', type=int, default=3)
     args = parser.parse_args()
     print(f'machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, '
@@ -94,17 +93,25 @@ def main() -> int:
         model = load_urdf(path, gravity=GRAVITY, **options)
         loading = time.perf_counter() - start
         pmodel = pinocchio_model(path, GRAVITY, locked=tuple(options.get('fixed_joints', ())))
-        batch = bench_batch(model, args.samples, args.repeats)
-        pin_time = bench_pinocchio(pmodel, args.pinocchio_samples, model.dof)
+        q, qd, qdd = states(args.samples, model.dof)
+        count = args.pinocchio_samples
+        # Rounds alternate the two, so that a load change on a shared machine
+        # hits both; the best round of each counts.
+        batch = min(bench_batch(model, q, qd, qdd) for _ in range(args.repeats))
+        pin_time = float('inf')
+        for _ in range(args.repeats):
+            pin_time = min(pin_time, bench_pinocchio(pmodel, q[:count], qd[:count],
+                                                     qdd[:count]))
+            batch = min(batch, bench_batch(model, q, qd, qdd))
         single = bench_single(model, 5_000)
         batch_rate = args.samples / batch
-        pin_rate = args.pinocchio_samples / pin_time
+        pin_rate = count / pin_time
         print(f'{name}: load_urdf {loading * 1e3:.0f} ms, '
               f'{model._dynamics.operations} operations per sample')
-        print(f'  batch inverse_dynamics ({args.samples} samples, best of {args.repeats}): '
+        print(f'  batch inverse_dynamics ({args.samples} samples, best of {2 * args.repeats}): '
               f'{batch_rate:,.0f} samples/s ({1e6 / batch_rate:.3f} µs/sample)')
-        print(f'  pinocchio per sample, rnea+crba+gravity+nle ({args.pinocchio_samples} '
-              f'samples): {pin_rate:,.0f} samples/s ({1e6 / pin_rate:.3f} µs/sample)')
+        print(f'  pinocchio per sample, rnea+crba+gravity+nle ({count} samples, best of '
+              f'{args.repeats}): {pin_rate:,.0f} samples/s ({1e6 / pin_rate:.3f} µs/sample)')
         print(f'  ratio batch / pinocchio loop: {batch_rate / pin_rate:.1f}x  (target >= 10x)')
         print(f'  single-sample inverse_dynamics: median {statistics.median(single) * 1e6:.1f} '
               f'µs, p99 {np.percentile(single, 99) * 1e6:.1f} µs')

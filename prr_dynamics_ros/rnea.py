@@ -334,7 +334,10 @@ class InverseDynamics:
         """Viscous plus Coulomb friction, damping·q̇ + friction·sign(q̇), shape of ``qd``."""
         if not self._has_friction:
             return np.zeros_like(qd)
-        return self._damping * qd + self._coulomb * np.sign(qd)
+        viscous = self._damping * qd
+        if self._coulomb.any():
+            viscous += self._coulomb * np.sign(qd)
+        return viscous
 
     def __call__(self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike) -> Dynamics:
         """
@@ -366,16 +369,18 @@ class InverseDynamics:
         vectors = np.empty((4, count, n))
         mass = np.empty((count, n, n))
         flat_mass = mass.reshape(count, n * n)
-        work = np.empty((self._kernels.batch.slots, min(CHUNK, count)))
+        size = min(CHUNK, count)
+        work = np.empty((self._kernels.batch.slots, size))
+        block = np.empty((4 * n + n * n, size))  # one chunk's outputs, row by row
         for start in range(0, count, CHUNK):
             stop = min(start + CHUNK, count)
-            columns = np.concatenate((q[start:stop], qd[start:stop], qdd[start:stop]), axis=1).T
-            out = self._kernels.batch(*np.ascontiguousarray(columns),
-                                      work=work[:, :stop - start])
-            for k in range(4 * n):
-                vectors[k // n, start:stop, k % n] = out[k]
-            for k in range(n * n):
-                flat_mass[start:stop, k] = out[4 * n + k]
+            rows = block[:, :stop - start]
+            columns = np.concatenate((q[start:stop].T, qd[start:stop].T, qdd[start:stop].T))
+            out = self._kernels.batch(*columns, work=work[:, :stop - start])
+            for k, value in enumerate(out):
+                rows[k] = value
+            vectors[:, start:stop] = rows[:4 * n].reshape(4, n, -1).transpose(0, 2, 1)
+            flat_mass[start:stop] = rows[4 * n:].T
         friction = self.friction(qd)
         if self._has_friction:
             vectors[0] += friction

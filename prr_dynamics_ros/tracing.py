@@ -195,8 +195,9 @@ def compile_function(trace: Trace, arguments: Sequence[Sym],
     a row being reused as soon as its value is dead: no allocation per
     operation, and a working set that stays in cache.  The batch function
     takes an optional keyword ``work``, an array of shape (``kernel.slots``,
-    length) to reuse across calls; returned arrays are rows of it.  Outputs
-    that folded to constants are returned as floats in both cases.
+    length) to reuse across calls; returned arrays are rows of it.  Inputs
+    are never written to.  Outputs that folded to constants are returned as
+    floats in both cases.
     """
     needed = {o.name for o in outputs if isinstance(o, Sym)}
     kept = []
@@ -210,10 +211,9 @@ def compile_function(trace: Trace, arguments: Sequence[Sym],
         body, slots = _batch_body(kept, outputs)
         header = [f'def kernel({names}, *, work=None):',
                   '    if work is None:',
-                  f'        work = empty(({slots}, broadcast({names}).size))',
+                  f'        work = empty(({slots}, len({arguments[0].name})))',
                   *([f"    {', '.join(f'w{k}' for k in range(slots))}, = work"] if slots else [])]
-        namespace = {'sin': np.sin, 'cos': np.cos, 'empty': np.empty,
-                     'broadcast': np.broadcast, **{f: getattr(np, f) for f in _UFUNCS.values()}}
+        namespace = {'empty': np.empty, **{f: getattr(np, f) for f in _UFUNCS.values()}}
     else:
         body = [f'    {name} = ' + _FORMATS[op].format(*map(_operand, args))
                 for name, op, args in kept]
