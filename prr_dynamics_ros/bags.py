@@ -470,6 +470,7 @@ class JointStateBag:
         self.typestore = self._reader.typestore
         #: Whether :meth:`chunks` took the fast mcap path.
         self.fast_read = False
+        self._jazzy: Typestore | None = None
         #: QoS profiles the recording's publishers offered (rosbag2 only).
         self.qos = [profile for c in self.connections if isinstance(c.ext, ConnectionExtRosbag2)
                     for profile in c.ext.offered_qos_profiles]
@@ -480,7 +481,7 @@ class JointStateBag:
 
     def chunks(self, size: int) -> Iterator[tuple[np.ndarray, list[bytes]]]:
         """
-        Yield (log times [ns], raw messages) of the topic, about ``size`` at a time, in log order.
+        Yield (log times [ns], raw messages) of the topic, ``size`` at a time, in log order.
 
         Indexed mcap files whose chunks do not overlap in time are read
         chunk by chunk with a tight record loop (rosbags still reads the
@@ -507,16 +508,43 @@ class JointStateBag:
                 times.append(more_times)
                 raws += more_raws
                 if len(raws) >= size:
-                    yield np.concatenate(times), raws
-                    times, raws = [], []
+                    stamps = np.concatenate(times)
+                    for begin in range(0, len(raws) - size + 1, size):
+                        yield stamps[begin:begin + size], raws[begin:begin + size]
+                    rest = len(raws) - len(raws) % size
+                    times, raws = [stamps[rest:]], raws[rest:]
         if raws:
             yield np.concatenate(times), raws
 
-    def as_cdr(self, raws: Sequence[bytes]) -> list[bytes]:
-        """Return the messages in ROS 2 CDR (unchanged for rosbag2, converted for ROS 1)."""
+    def as_cdr(self, raws: Sequence[bytes]) -> list[bytes | None]:
+        """
+        Return the messages in ROS 2 CDR: unchanged for rosbag2, converted for ROS 1.
+
+        A ROS 1 message is deserialised and serialised again as the Jazzy
+        JointState (its header loses ``seq``); one that cannot be read gives
+        ``None`` (no copy).
+        """
         if not self.ros1:
             return list(raws)
-        return [bytes(self.typestore.ros1_to_cdr(raw, JOINT_STATE_TYPE)) for raw in raws]
+        if self._jazzy is None:
+            self._jazzy = jazzy_typestore()
+        types = self._jazzy.types
+        copies: list[bytes | None] = []
+        for raw in raws:
+            try:
+                message = self.typestore.deserialize_ros1(raw, JOINT_STATE_TYPE)
+                stamp = message.header.stamp
+                header = types['std_msgs/msg/Header'](
+                    stamp=types['builtin_interfaces/msg/Time'](sec=stamp.sec,
+                                                               nanosec=stamp.nanosec),
+                    frame_id=message.header.frame_id)
+                copy = types[JOINT_STATE_TYPE](header=header, name=list(message.name),
+                                               position=message.position,
+                                               velocity=message.velocity, effort=message.effort)
+                copies.append(bytes(self._jazzy.serialize_cdr(copy, JOINT_STATE_TYPE)))
+            except (SerdeError, ValueError, IndexError, AttributeError, struct.error):
+                copies.append(None)
+        return copies
 
     def close(self) -> None:
         """Close the bag."""
@@ -827,14 +855,14 @@ class DynamicsBagWriter:
         except (WriterError, OSError) as error:
             raise BagError(f'cannot write bag {str(path)!r}: {_describe(error)}') from None
 
-    def write(self, log_time: np.ndarray, copies: Sequence[bytes], kept: np.ndarray,
+    def write(self, log_time: np.ndarray, copies: Sequence[bytes | None], kept: np.ndarray,
               sec: np.ndarray, nanosec: np.ndarray, frame_ids: Sequence[str],
               position: np.ndarray, velocity: np.ndarray, terms: Mapping[str, np.ndarray],
               mass_matrix: np.ndarray) -> None:
         """
         Write M input messages and the outputs of the K ≤ M of them that are kept.
 
-        ``log_time`` (M,) [ns], ``copies`` (M raw CDR messages) and ``kept``
+        ``log_time`` (M,) [ns], ``copies`` (M raw CDR messages, ``None`` = none) and ``kept``
         (M,) bool are per input message; ``sec``, ``nanosec``, ``frame_ids``
         (K,), ``position``, ``velocity``, each of ``terms`` (K, n) and
         ``mass_matrix`` (K, n, n) are per kept sample, in model joint order.
@@ -843,7 +871,7 @@ class DynamicsBagWriter:
         if count == 0 and not len(copies):
             return
         uniform = (count == len(copies) and len(set(frame_ids)) == 1
-                   and len(set(map(len, copies))) == 1)
+                   and None not in copies and len(set(map(len, copies))) == 1)
         try:
             if uniform:
                 block = np.frombuffer(b''.join(copies), np.uint8).reshape(count, -1)
@@ -858,7 +886,7 @@ class DynamicsBagWriter:
         except (WriterError, OSError) as error:
             raise BagError(f'cannot write bag: {_describe(error)}') from None
 
-    def _write_each(self, log_time: np.ndarray, copies: Sequence[bytes], kept: np.ndarray,
+    def _write_each(self, log_time: np.ndarray, copies: Sequence[bytes | None], kept: np.ndarray,
                     sec: np.ndarray, nanosec: np.ndarray, frame_ids: Sequence[str],
                     position: np.ndarray, velocity: np.ndarray, terms: Mapping[str, np.ndarray],
                     mass_matrix: np.ndarray) -> None:
@@ -866,9 +894,10 @@ class DynamicsBagWriter:
         connections, times, datas = [], [], []
         sample = 0
         for i, (time, copy) in enumerate(zip(log_time.tolist(), copies)):
-            connections.append(self._input)
-            times.append(time)
-            datas.append(copy)
+            if copy is not None:
+                connections.append(self._input)
+                times.append(time)
+                datas.append(copy)
             if not kept[i]:
                 continue
             k = slice(sample, sample + 1)

@@ -1,0 +1,212 @@
+"""The fast paths of prr_dynamics_ros.bags against rosbags and rclpy, message by message."""
+
+from __future__ import annotations
+
+import math
+
+from bag_tools import (check_mcap_indexes, joint_state, JOINT_STATE, read_bag, serialize,
+                       String, TYPESTORE, write_bag)
+import numpy as np
+from prr_dynamics_ros import bags
+import pytest
+
+NAMES = ['joint1', 'joint2', 'joint3']
+
+
+def _mixed_messages() -> list[bytes]:
+    """Return messages of many layouts: the fast path, other layouts, and drops."""
+    rng = np.random.default_rng(7)
+    raws = []
+    for k in range(40):   # the common layout: permuted names, q and q̇
+        q, qd = rng.normal(size=(2, 3))
+        raws.append(serialize(joint_state(10**9 + k, ['joint3', 'joint1', 'joint2'], q, qd)))
+    raws += [
+        serialize(joint_state(5, NAMES, [1, 2, 3], [4, 5, 6], frame_id='base_link')),
+        serialize(joint_state(6, ['extra', 'joint2', 'joint1', 'joint3'], [9, 2, 1, 3])),
+        serialize(joint_state(7, NAMES, [1, 2, 3], effort=[7, 8, 9])),
+        serialize(joint_state(8, ['joint1', 'joint2'], [1, 2], [3, 4])),            # missing
+        serialize(joint_state(9, NAMES, [1, 2], [3, 4, 5])),                        # lengths
+        serialize(joint_state(10, NAMES, [1, 2, 3], [3, 4])),                       # lengths
+        serialize(joint_state(11, NAMES, [1, math.nan, 3], [1, 2, 3])),             # NaN
+        serialize(joint_state(12, NAMES, [1, 2, 3], [1, math.inf, 3])),             # inf
+        serialize(joint_state(13, ['joint3', 'joint1', 'joint2', 'x'], [3, 1, 2, math.nan])),
+        b'\x00\x01\x00\x00\x01\x02',                                                 # garbage
+    ]
+    for k in range(5):   # the common layout again, after the others
+        raws.append(serialize(joint_state(2 * 10**9 + k, ['joint3', 'joint1', 'joint2'],
+                                          [k, k, k], [k, k, k])))
+    return raws
+
+
+def _fields(states: bags.JointStates, frame_ids: list[str]) -> dict:
+    return {'sec': states.sec, 'nanosec': states.nanosec, 'status': states.status,
+            'position': states.position, 'velocity': states.velocity, 'effort': states.effort,
+            'has_velocity': states.has_velocity,
+            'frame': [frame_ids[f] for f in states.frame]}
+
+
+def test_fast_decoder_equals_rosbags_deserializer():
+    raws = _mixed_messages()
+    fast = bags.JointStateDecoder(NAMES, TYPESTORE)
+    slow = bags.JointStateDecoder(NAMES, TYPESTORE)
+    slow.MAX_LAYOUTS = 0   # every message through the rosbags deserializer
+    got, expected = fast.decode(raws), slow.decode(raws)
+    assert slow.fast == 0 and slow.fallback == len(raws)
+    assert fast.fast >= 45 and fast.fallback >= 1   # both paths were taken
+    got_fields, expected_fields = _fields(got, fast.frame_ids), _fields(expected, slow.frame_ids)
+    for name, value in expected_fields.items():
+        np.testing.assert_array_equal(got_fields[name], value, err_msg=name)
+
+
+def test_decoder_values_and_drop_reasons():
+    raws = _mixed_messages()
+    states = bags.JointStateDecoder(NAMES, TYPESTORE).decode(raws)
+    rosbags_messages = [TYPESTORE.deserialize_cdr(raw, JOINT_STATE) for raw in raws[:40]]
+    for k, message in enumerate(rosbags_messages):   # message order joint3, joint1, joint2
+        np.testing.assert_array_equal(states.position[k], message.position[[1, 2, 0]])
+        np.testing.assert_array_equal(states.velocity[k], message.velocity[[1, 2, 0]])
+        assert (states.sec[k], states.nanosec[k]) == (1, k)
+    assert list(states.status[40:50]) == [
+        bags.OK, bags.OK, bags.OK, bags.MISSING_JOINT, bags.BAD_LENGTHS, bags.BAD_LENGTHS,
+        bags.NOT_FINITE, bags.NOT_FINITE, bags.OK, bags.UNDECODABLE]
+    np.testing.assert_array_equal(states.position[41], [1, 2, 3])   # extra joint ignored
+    assert not states.has_velocity[41] and np.isnan(states.velocity[41]).all()
+    np.testing.assert_array_equal(states.effort[42], [7, 8, 9])
+    assert np.array_equal(states.position[-1], [4, 4, 4]) and states.status[-1] == bags.OK
+
+
+def test_decoder_reads_rclpy_serialized_messages():
+    """Decode messages from rclpy: padding bytes uninitialised, trailing bytes added."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import JointState
+    raws, messages = [], []
+    for k in range(6):
+        message = JointState()
+        message.header.stamp.sec, message.header.stamp.nanosec = 100 + k, 7 * k
+        message.header.frame_id = 'x' * (k % 3)
+        message.name = ['joint2', 'joint3', 'joint1', 'other'][:3 + k % 2]
+        message.position = [0.1 * k, 0.2, 0.3, 0.4][:3 + k % 2]
+        message.velocity = [1.0, 2.0, float(k), 4.0][:3 + k % 2] if k % 3 else []
+        message.effort = [5.0, 6.0, 7.0, 8.0][:3 + k % 2]
+        raws.append(serialize_message(message))
+        messages.append(deserialize_message(raws[-1], JointState))
+    decoder = bags.JointStateDecoder(NAMES, TYPESTORE)
+    states = decoder.decode(raws)
+    assert decoder.fallback == 0
+    assert list(states.status) == [bags.OK] * 6
+    for k, message in enumerate(messages):
+        order = [list(message.name).index(n) for n in NAMES]
+        np.testing.assert_array_equal(states.position[k], np.array(message.position)[order])
+        np.testing.assert_array_equal(states.effort[k], np.array(message.effort)[order])
+        if message.velocity.tolist():
+            np.testing.assert_array_equal(states.velocity[k], np.array(message.velocity)[order])
+        assert states.has_velocity[k] == bool(len(message.velocity))
+        assert decoder.frame_ids[states.frame[k]] == message.header.frame_id
+        assert (states.sec[k], states.nanosec[k]) == (100 + k, 7 * k)
+
+
+@pytest.mark.parametrize('dof', [1, 3, 7])
+def test_encoders_equal_rosbags_and_rclpy(dof):
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+    rng = np.random.default_rng(dof)
+    names = [f'j{i}' for i in range(dof)]
+    count = 4
+    sec, nanosec = 1_700_000_000 + np.arange(count), 999_999_990 + np.arange(count)
+    q, qd, effort = rng.normal(size=(3, count, dof))
+    matrices = rng.normal(size=(count, dof, dof))
+    array_type = 'std_msgs/msg/Float64MultiArray'
+    Array = TYPESTORE.types[array_type]
+    Layout = TYPESTORE.types['std_msgs/msg/MultiArrayLayout']
+    Dimension = TYPESTORE.types['std_msgs/msg/MultiArrayDimension']
+    for frame_id in ('', 'base', 'frame_of_seven'):
+        states = bags.JointStateEncoder(names).encode(sec, nanosec, frame_id, q, qd, effort)
+        for k in range(count):
+            expected = joint_state(int(sec[k]) * 10**9 + int(nanosec[k]), names, q[k], qd[k],
+                                   effort[k], frame_id)
+            assert states[k].tobytes() == serialize(expected)
+            message = deserialize_message(states[k].tobytes(), JointState)
+            assert list(message.name) == names and message.header.frame_id == frame_id
+            np.testing.assert_array_equal(message.effort, effort[k])
+    encoded = bags.MassMatrixEncoder(dof).encode(matrices)
+    for k in range(count):
+        expected = Array(layout=Layout(dim=[Dimension(label='rows', size=dof, stride=dof * dof),
+                                            Dimension(label='cols', size=dof, stride=dof)],
+                                       data_offset=0), data=matrices[k].ravel())
+        assert encoded[k].tobytes() == serialize(expected, array_type)
+        message = deserialize_message(encoded[k].tobytes(), Float64MultiArray)
+        np.testing.assert_array_equal(np.reshape(message.data, (dof, dof)), matrices[k])
+
+
+def _joint_messages(count, start=0, step=1000):
+    return [(start + k * step, serialize(joint_state(start + k * step, NAMES, [k, 0, 0])))
+            for k in range(count)]
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_reader_chunks_equal_rosbags(tmp_path, storage):
+    """Another topic interleaved; mcap uses the fast record loop, sqlite3 rosbags."""
+    other = [(500 + k * 1000, serialize(String(data='x' * k), 'std_msgs/msg/String'))
+             for k in range(3000)]
+    path = write_bag(tmp_path / 'bag', storage, {
+        '/joint_states': (JOINT_STATE, _joint_messages(3000)),
+        '/other': ('std_msgs/msg/String', other)})
+    with bags.JointStateBag(path, '/joint_states') as bag:
+        chunks = list(bag.chunks(700))
+        assert bag.fast_read == (storage == 'mcap')
+        assert bag.message_count == 3000
+    times = np.concatenate([t for t, _ in chunks])
+    raws = [raw for _, chunk in chunks for raw in chunk]
+    expected = read_bag(path)['/joint_states']
+    assert times.tolist() == [t for t, _, _ in expected]
+    assert raws == [raw for _, raw, _ in expected]
+
+
+def test_reader_falls_back_on_overlapping_mcap_chunks(tmp_path):
+    """Messages written out of time order, so that mcap chunks overlap in time."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    path = tmp_path / 'bag'
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        connection = writer.add_connection('/joint_states', JOINT_STATE, typestore=TYPESTORE)
+        for time, raw in _joint_messages(20000, 0, 10) + _joint_messages(20000, 5, 10):
+            writer.write(connection, time, raw)
+    with bags.JointStateBag(path, '/joint_states') as bag:
+        times = np.concatenate([t for t, _ in bag.chunks(5000)])
+        assert not bag.fast_read
+    assert times.tolist() == sorted(times.tolist()) and len(times) == 40000
+
+
+def test_writer_output_reads_back_with_rosbags(tmp_path):
+    """Uniform blocks and message-by-message writes, both storages' indexes valid."""
+    names = ['a', 'b']
+    count = 500
+    log_time = 10**9 + np.arange(count) * 10**6
+    copies = [serialize(joint_state(int(t), names, [k, -k])) for k, t in enumerate(log_time)]
+    kept = np.ones(count, bool)
+    kept[[150, 400]] = False
+    frames = ['' if k < 250 else 'f' for k in range(kept.sum())]
+    rng = np.random.default_rng(3)
+    q, qd, torque = rng.normal(size=(3, kept.sum(), 2))
+    mass = rng.normal(size=(kept.sum(), 2, 2))
+    sec, nanosec = log_time[kept] // 10**9, log_time[kept] % 10**9
+    for storage in ('mcap', 'sqlite3'):
+        path = tmp_path / storage
+        writer = bags.DynamicsBagWriter(path, names, ['torque'], '/in', storage=storage)
+        writer.write(log_time[:100], copies[:100], np.ones(100, bool), sec[:100],
+                     nanosec[:100], frames[:100], q[:100], qd[:100],
+                     {'torque': torque[:100]}, mass[:100])   # uniform block
+        rest = slice(100, None)
+        writer.write(log_time[rest], copies[rest], kept[rest], sec[rest], nanosec[rest],
+                     frames[rest], q[rest], qd[rest], {'torque': torque[rest]}, mass[rest])
+        writer.close()
+        topics = read_bag(path)
+        assert [raw for _, raw, _ in topics['/in']] == copies
+        out = topics['/inverse_dynamics/torque']
+        assert [t for t, _, _ in out] == log_time[kept].tolist()
+        np.testing.assert_array_equal([m.effort for _, _, m in out], torque)
+        assert [m.header.frame_id for _, _, m in out] == frames
+        np.testing.assert_array_equal(
+            [m.data.reshape(2, 2) for _, _, m in topics['/inverse_dynamics/mass_matrix']], mass)
+        if storage == 'mcap':
+            assert check_mcap_indexes(path / 'mcap.mcap') == count + 2 * kept.sum()

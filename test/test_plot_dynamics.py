@@ -1,0 +1,119 @@
+"""plot_dynamics: the report's per-joint graphs, checked on the figure object."""
+
+from __future__ import annotations
+
+from bag_tools import JOINT_STATE, read_bag, run_tool, trajectory, trajectory_messages, write_bag
+import numpy as np
+from prr_dynamics_ros.plot_dynamics import envelope, main, plot_bag, read_dynamics
+from prr_dynamics_ros.process_bag import load_model, process
+import pytest
+
+LABELS = ['torque τ', 'gravity G(q)', 'Coriolis/centrifugal C(q, q̇)q̇', 'inertia B(q)q̈']
+TOPIC = {'torque τ': 'torque', 'gravity G(q)': 'gravity',
+         'Coriolis/centrifugal C(q, q̇)q̇': 'coriolis', 'inertia B(q)q̈': 'inertia'}
+
+
+@pytest.fixture(scope='module')
+def bags(tmp_path_factory):
+    """Return the input bag (2 s of the report trajectory) and its process_bag output."""
+    root = tmp_path_factory.mktemp('plot')
+    source = write_bag(root / 'in', 'mcap', {
+        '/joint_states': (JOINT_STATE, trajectory_messages(trajectory(2.0)))})
+    process(source, root / 'out', load_model())
+    return source, root / 'out'
+
+
+def test_figure_has_a_panel_per_joint(tmp_path, bags):
+    output = tmp_path / 'figure.png'
+    figure = plot_bag(bags[1], output)
+    data = output.read_bytes()
+    assert len(data) > 10_000 and data[:8] == b'\x89PNG\r\n\x1a\n'
+    assert len(figure.axes) == 3
+    topics = read_bag(bags[1])
+    stamps = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+                       for _, _, m in topics['/inverse_dynamics/torque']])
+    for j, ax in enumerate(figure.axes):
+        lines = ax.get_lines()
+        assert [line.get_label() for line in lines] == LABELS
+        for line in lines:
+            topic = f'/inverse_dynamics/{TOPIC[line.get_label()]}'
+            term = [m.effort[j] for _, _, m in topics[topic]]
+            np.testing.assert_array_equal(line.get_ydata(), term)
+            np.testing.assert_allclose(line.get_xdata(), (stamps - stamps[0]) * 1e-9)
+        assert ax.get_title(loc='left') == f'joint {j + 1}: joint{j + 1}'
+    assert [ax.get_ylabel() for ax in figure.axes] == ['[N]', '[N·m]', '[N·m]']
+    assert figure.axes[-1].get_xlabel() == 'time [s]'
+    assert 'torque' in figure.get_suptitle()
+    assert [t.get_text() for t in figure.legends[0].get_texts()] == LABELS
+
+
+def test_one_joint(bags):
+    figure = plot_bag(bags[1], joint=2)
+    assert len(figure.axes) == 1
+    assert figure.axes[0].get_title(loc='left') == 'joint 2: joint2'
+    with pytest.raises(ValueError, match='between 1 and 3'):
+        plot_bag(bags[1], joint=4)
+
+
+def test_friction_is_drawn_when_recorded(tmp_path, bags):
+    from bag_tools import REPO
+    config = tmp_path / 'friction.yaml'
+    config.write_text((REPO / 'config' / 'prr.yaml').read_text().replace(
+        'viscous: [0.0, 0.0, 0.0]', 'viscous: [1.0, 1.0, 1.0]'))
+    process(bags[0], tmp_path / 'out', load_model(config))
+    figure = plot_bag(tmp_path / 'out', config=config)
+    assert [line.get_label() for line in figure.axes[0].get_lines()] == [*LABELS, 'friction']
+
+
+def test_read_dynamics_series(bags):
+    series = read_dynamics(bags[1])
+    assert series.joint_names == ['joint1', 'joint2', 'joint3']
+    assert sorted(series.terms) == ['coriolis', 'gravity', 'inertia', 'torque']
+    t, torque = series.terms['torque']
+    assert torque.shape == (2000, 3) and t[0] == 0.0 and abs(t[-1] - 1.999) < 1e-12
+
+
+def test_envelope_keeps_every_peak():
+    t = np.linspace(0.0, 1.0, 100_001)
+    y = np.sin(40 * t)
+    y[12_345], y[77_777] = 5.0, -7.0
+    thin_t, thin_y = envelope(t, y, 2000)
+    assert len(thin_t) == len(thin_y) == 2000
+    assert thin_y.max() == 5.0 and thin_y.min() == -7.0
+    assert np.all(np.diff(thin_t) >= 0)
+    short_t, short_y = envelope(t[:10], y[:10], 2000)   # short lines are drawn as they are
+    assert np.array_equal(short_t, t[:10]) and np.array_equal(short_y, y[:10])
+
+
+@pytest.mark.parametrize('suffix, magic', [('.pdf', b'%PDF'), ('.svg', b'<?xml')])
+def test_cli_formats(tmp_path, bags, capsys, suffix, magic):
+    output = tmp_path / f'figure{suffix}'
+    assert main([str(bags[1]), '--output', str(output), '--joint', '3']) == 0
+    assert output.read_bytes().startswith(magic)
+    assert capsys.readouterr().out.strip() == f'plot_dynamics: wrote {output}'
+    assert sorted(p.name for p in tmp_path.iterdir()) == [output.name]
+
+
+def test_cli_default_output(tmp_path, bags):
+    import shutil
+    bag = tmp_path / 'run1'
+    shutil.copytree(bags[1], bag)
+    result = run_tool('plot_dynamics', bag)
+    assert result.returncode == 0, result.stderr
+    assert (tmp_path / 'run1_dynamics.png').stat().st_size > 10_000
+
+
+@pytest.mark.parametrize('case, code, message', [
+    ('missing', 1, 'does not exist'),
+    ('no dynamics topics', 1, "topics there: /joint_states (sensor_msgs/msg/JointState)"),
+    ('joint out of range', 2, 'between 1 and 3'),
+    ('bad format', 2, 'must end in .png, .pdf, .svg'),
+])
+def test_cli_errors(tmp_path, bags, case, code, message):
+    bag = {'missing': tmp_path / 'nowhere', 'no dynamics topics': bags[0]}.get(case, bags[1])
+    output = tmp_path / ('figure.jpg' if case == 'bad format' else 'figure.png')
+    args = ['--joint', '4'] if case == 'joint out of range' else []
+    result = run_tool('plot_dynamics', bag, '--output', output, *args)
+    assert result.returncode == code
+    assert message in result.stderr and 'Traceback' not in result.stderr
+    assert list(tmp_path.iterdir()) == []

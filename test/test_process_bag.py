@@ -1,0 +1,453 @@
+"""process_bag end to end: bags of the report trajectory in, the live node's topics out."""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from bag_tools import (check_mcap_indexes, joint_state, JOINT_STATE, MODEL_NAMES, ORDER,
+                       read_bag, REPO, run_tool, serialize, stamp_ns, String, trajectory,
+                       trajectory_messages, tree_hash, write_bag)
+import numpy as np
+from prr_dynamics_ros import bags
+from prr_dynamics_ros.estimation import central_difference
+from prr_dynamics_ros.model import load_robot
+from prr_dynamics_ros.process_bag import ChunkedDerivatives, load_model, process
+import pytest
+
+TERMS = ('torque', 'inertia', 'coriolis', 'gravity')
+MODEL = load_robot()
+
+
+@pytest.fixture(scope='module')
+def samples():
+    """Return 3 s of the report trajectory at 1 kHz."""
+    return trajectory(3.0)
+
+
+@pytest.fixture(scope='module')
+def trajectory_bags(tmp_path_factory, samples):
+    """Return the trajectory recorded (permuted joints, with q̇) in both storages."""
+    root = tmp_path_factory.mktemp('trajectory')
+    messages = trajectory_messages(samples)
+    return {storage: write_bag(root / storage, storage,
+                               {'/joint_states': (JOINT_STATE, messages)})
+            for storage in ('mcap', 'sqlite3')}
+
+
+def _check_output(output: Path, source: Path, samples, storage: str, velocity_tolerance=0.0,
+                  edge=1):
+    """
+    Check every topic of an output bag against the input and independent values.
+
+    τ is checked against the analytic q̈ except ``edge`` samples at each end.
+    """
+    topics = read_bag(output)
+    inputs = read_bag(source)['/joint_states']
+    count = len(inputs)
+    assert sorted(topics) == sorted(['/joint_states', '/inverse_dynamics/mass_matrix',
+                                     *(f'/inverse_dynamics/{t}' for t in TERMS)])
+    assert [(t, raw) for t, raw, _ in topics['/joint_states']] == [
+        (t, raw) for t, raw, _ in inputs]
+    recorded_q = np.array([m.position for _, _, m in inputs])[:, np.argsort(ORDER)]
+    for term in TERMS:
+        out = topics[f'/inverse_dynamics/{term}']
+        assert len(out) == count
+        assert [t for t, _, _ in out] == [t for t, _, _ in inputs]
+        assert [stamp_ns(m) for _, _, m in out] == [stamp_ns(m) for _, _, m in inputs]
+        assert all(list(m.name) == MODEL_NAMES and m.header.frame_id == '' for _, _, m in out)
+        np.testing.assert_array_equal([m.position for _, _, m in out], recorded_q)
+        np.testing.assert_allclose([m.velocity for _, _, m in out], samples.qd, rtol=0,
+                                   atol=velocity_tolerance)
+    value = {t: np.array([m.effort for _, _, m in topics[f'/inverse_dynamics/{t}']])
+             for t in TERMS}
+    q = recorded_q
+    qd = np.array([m.velocity for _, _, m in topics['/inverse_dynamics/torque']])
+    at_q = MODEL.inverse_dynamics(q, np.zeros_like(q), np.zeros_like(q))
+    np.testing.assert_allclose(value['gravity'], at_q.gravity, rtol=0, atol=1e-9)
+    matrices = topics['/inverse_dynamics/mass_matrix']
+    assert len(matrices) == count
+    assert [t for t, _, _ in matrices] == [t for t, _, _ in inputs]
+    layout = matrices[0][2].layout
+    assert [(d.label, d.size, d.stride) for d in layout.dim] == [('rows', 3, 9), ('cols', 3, 3)]
+    assert layout.data_offset == 0
+    mass = np.array([m.data for _, _, m in matrices]).reshape(count, 3, 3)
+    np.testing.assert_allclose(mass, at_q.mass_matrix, rtol=0, atol=1e-9)
+    # τ against the analytic q̈: the central differences are O(dt²).
+    exact = MODEL.inverse_dynamics(samples.q, samples.qd, samples.qdd).torque
+    scale = np.abs(exact).max(axis=0)
+    error = np.abs(value['torque'] - exact)[edge:-edge] / scale
+    assert error.max() < 1e-3
+    np.testing.assert_allclose(value['torque'],
+                               value['inertia'] + value['coriolis'] + value['gravity'],
+                               rtol=0, atol=1e-9 * scale.max())
+    np.testing.assert_allclose(value['coriolis'], MODEL.inverse_dynamics(
+        q, qd, np.zeros_like(q)).coriolis, rtol=0, atol=1e-9 * scale.max())
+    if storage == 'mcap':
+        assert check_mcap_indexes(output / f'{output.name}.mcap') == 6 * count
+    else:
+        assert (output / f'{output.name}.db3').is_file()
+
+
+@pytest.mark.parametrize('source_storage, storage', [('mcap', 'sqlite3'), ('sqlite3', 'mcap')])
+def test_trajectory_bag(tmp_path, trajectory_bags, samples, source_storage, storage):
+    source = trajectory_bags[source_storage]
+    before = tree_hash(source)
+    output = tmp_path / 'out'
+    result = run_tool('process_bag', source, output, '--storage', storage)
+    assert result.returncode == 0, result.stderr
+    assert result.stderr == ''
+    assert f'{len(samples.q)} samples' in result.stdout and '0 dropped' in result.stdout
+    _check_output(output, source, samples, storage)
+    assert tree_hash(source) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['out']
+
+
+def test_installed_executables(colcon_install, tmp_path, trajectory_bags, samples):
+    """The colcon-installed process_bag (with --csv and --plot) and plot_dynamics."""
+    env = dict(colcon_install.env, MPLBACKEND='Agg',
+               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               ROS_DOMAIN_ID=os.environ['ROS_DOMAIN_ID'])
+    output, table, figure = tmp_path / 'out', tmp_path / 'terms.csv', tmp_path / 'terms.png'
+    result = run_tool('', trajectory_bags['mcap'], output, '--csv', table, '--plot', figure,
+                      executable=colcon_install.executable('process_bag'), env=env)
+    assert result.returncode == 0, result.stderr
+    _check_output(output, trajectory_bags['mcap'], samples, 'mcap')
+    with open(table, newline='') as stream:
+        rows = list(csv.reader(stream))
+    assert len(rows) == 1 + len(samples.q)
+    assert figure.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    replot = tmp_path / 'again.svg'
+    result = run_tool('', output, '--output', replot, '--joint', '2',
+                      executable=colcon_install.executable('plot_dynamics'), env=env)
+    assert result.returncode == 0, result.stderr
+    assert replot.read_text().lstrip().startswith('<?xml')
+
+
+def test_csv_rows_match_the_bag(tmp_path, trajectory_bags, samples):
+    output, table = tmp_path / 'out', tmp_path / 'terms.csv'
+    result = run_tool('process_bag', trajectory_bags['mcap'], output, '--csv', table, '--quiet')
+    assert result.returncode == 0, result.stderr
+    assert result.stdout == ''
+    with open(table, newline='') as stream:
+        rows = list(csv.DictReader(stream))
+    assert len(rows) == len(samples.q)
+    columns = ['time'] + [f'{quantity}_{name}' for quantity in ('q', 'qd', 'qdd', *TERMS)
+                          for name in MODEL_NAMES]
+    assert list(rows[0]) == columns
+    assert [r['time'] for r in rows] == [f'{s // 10**9}.{s % 10**9:09d}'
+                                         for s in samples.stamp_ns]
+    torque = np.array([m.effort for _, _, m in read_bag(output)['/inverse_dynamics/torque']])
+    table_torque = np.array([[float(r[f'torque_{n}']) for n in MODEL_NAMES] for r in rows])
+    np.testing.assert_allclose(table_torque, torque, rtol=1e-11, atol=1e-9)
+    qdd = np.array([[float(r[f'qdd_{n}']) for n in MODEL_NAMES] for r in rows])
+    np.testing.assert_allclose(qdd[1:-1], samples.qdd[1:-1], rtol=0, atol=1e-4)
+
+
+def test_velocities_estimated_when_absent(tmp_path, samples):
+    source = write_bag(tmp_path / 'in', 'mcap', {
+        '/joint_states': (JOINT_STATE, trajectory_messages(samples, velocity=False))})
+    output = tmp_path / 'out'
+    result = run_tool('process_bag', source, output)
+    assert result.returncode == 0, result.stderr
+    assert f'velocities estimated from positions for {len(samples.q)}' in result.stdout
+    # Central differences at 1 kHz: |q̇ error| ≈ dt² |q⁽³⁾| / 6 inside, twice that at the ends;
+    # q̈ (differenced twice) is O(dt²) from the third sample in, O(dt) next to the ends.
+    _check_output(output, source, samples, 'mcap', velocity_tolerance=3e-5, edge=2)
+
+
+def _bag_with_bad_samples(path: Path, samples, storage='mcap'):
+    """Return the bag and the indices of the samples process_bag must keep."""
+    messages = trajectory_messages(samples)
+    names = [MODEL_NAMES[i] for i in ORDER]
+    stamps = samples.stamp_ns
+
+    def replace(k, **fields):
+        message = dict(stamp=int(stamps[k]), names=names, position=samples.q[k, ORDER],
+                       velocity=samples.qd[k, ORDER])
+        message.update(fields)
+        messages[k] = (messages[k][0], serialize(joint_state(
+            message['stamp'], message['names'], message['position'], message['velocity'])))
+
+    replace(10, names=names[:2], position=samples.q[10, ORDER][:2],
+            velocity=samples.qd[10, ORDER][:2])                            # missing joint
+    replace(20, position=[0.0, math.nan, 0.0])                               # NaN
+    replace(30, velocity=[0.0, math.inf, 0.0])                               # inf
+    replace(40, position=samples.q[40, ORDER][:2])                           # lengths
+    replace(50, stamp=int(stamps[49]))                                       # repeated stamp
+    replace(60, stamp=int(stamps[55]))                                       # goes back
+    replace(70, names=[*names, 'gripper'], position=[*samples.q[70, ORDER], math.nan],
+            velocity=[*samples.qd[70, ORDER], 1.0])                          # extra: kept
+    dropped = [10, 20, 30, 40, 50, 60]
+    bag = write_bag(path, storage, {'/joint_states': (JOINT_STATE, messages)})
+    return bag, np.setdiff1d(np.arange(len(messages)), dropped)
+
+
+def test_bad_samples_are_dropped_and_counted(tmp_path, samples):
+    source, kept = _bag_with_bad_samples(tmp_path / 'in', samples)
+    output = tmp_path / 'out'
+    result = run_tool('process_bag', source, output)
+    assert result.returncode == 0, result.stderr
+    for text in ('6 dropped', '2 non-increasing stamp', '2 NaN or inf', '1 missing joint',
+                 '1 mismatched array lengths', f'{len(kept)} samples'):
+        assert text in result.stdout
+    topics = read_bag(output)
+    inputs = read_bag(source)['/joint_states']
+    assert [raw for _, raw, _ in topics['/joint_states']] == [raw for _, raw, _ in inputs]
+    for topic in [f'/inverse_dynamics/{t}' for t in TERMS] + ['/inverse_dynamics/mass_matrix']:
+        assert [t for t, _, _ in topics[topic]] == [inputs[k][0] for k in kept]
+    torque = np.array([m.effort for _, _, m in topics['/inverse_dynamics/torque']])
+    exact = MODEL.inverse_dynamics(samples.q[kept], samples.qd[kept], samples.qdd[kept]).torque
+    scale = np.abs(exact).max(axis=0)
+    assert (np.abs(torque - exact)[1:-1] / scale).max() < 1e-3   # gaps: non-uniform dt
+
+
+@pytest.mark.parametrize('velocity', [True, False])
+def test_chunked_run_equals_one_pass(tmp_path, samples, velocity):
+    """Chunks of 7 messages (drops at chunk edges) give the bytes of one big chunk."""
+    source, _ = _bag_with_bad_samples(tmp_path / 'in', samples)
+    if not velocity:
+        source = write_bag(tmp_path / 'in2', 'mcap', {
+            '/joint_states': (JOINT_STATE, trajectory_messages(samples, velocity=False))})
+    model = load_model()
+    small = process(source, tmp_path / 'small', model, chunk=7)
+    large = process(source, tmp_path / 'large', model, chunk=10**6)
+    assert small.samples == large.samples and small.dropped == large.dropped
+    small_topics, large_topics = read_bag(tmp_path / 'small'), read_bag(tmp_path / 'large')
+    assert sorted(small_topics) == sorted(large_topics)
+    for topic, messages in large_topics.items():
+        assert [(t, raw) for t, raw, _ in small_topics[topic]] == [
+            (t, raw) for t, raw, _ in messages], topic
+
+
+def test_chunked_derivatives_equal_central_difference():
+    rng = np.random.default_rng(11)
+    count = 500
+    stamps = np.cumsum(rng.integers(500_000, 1_500_000, count)) + 10**18
+    q = rng.normal(size=(count, 2))
+    qd_measured = rng.normal(size=(count, 2))
+    measured = rng.random(count) < 0.7
+    t = (stamps - stamps[0]) * 1e-9
+    qd = np.where(measured[:, None], qd_measured, central_difference(t, q))
+    qdd = central_difference(t, qd)
+    derivatives = ChunkedDerivatives(2)
+    parts = []
+    edges = np.unique(np.concatenate([[0, count], rng.integers(0, count, 60)]))
+    for begin, end in zip(edges[:-1], edges[1:]):
+        derivatives.push(stamps[begin:end], q[begin:end], qd_measured[begin:end],
+                         measured[begin:end])
+        parts.append(derivatives.pop())
+    parts.append(derivatives.pop(final=True))
+    assert derivatives.pending == 0
+    for k, expected in enumerate((q, qd, qdd)):
+        np.testing.assert_array_equal(np.concatenate([p[k] for p in parts]), expected)
+
+
+def test_friction_topic_when_configured(tmp_path, trajectory_bags, samples):
+    config = tmp_path / 'friction.yaml'
+    text = (REPO / 'config' / 'prr.yaml').read_text()
+    text = text.replace('viscous: [0.0, 0.0, 0.0]', 'viscous: [2.0, 3.0, 4.0]')
+    text = text.replace('coulomb: [0.0, 0.0, 0.0]', 'coulomb: [5.0, 0.0, 1.0]')
+    config.write_text(text)
+    output = tmp_path / 'out'
+    result = run_tool('process_bag', trajectory_bags['mcap'], output, '--config', config)
+    assert result.returncode == 0, result.stderr
+    topics = read_bag(output)
+    value = {t: np.array([m.effort for _, _, m in topics[f'/inverse_dynamics/{t}']])
+             for t in (*TERMS, 'friction')}
+    qd = np.array([m.velocity for _, _, m in topics['/inverse_dynamics/friction']])
+    np.testing.assert_allclose(value['friction'],
+                               np.array([2.0, 3.0, 4.0]) * qd + [5.0, 0.0, 1.0] * np.sign(qd),
+                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(value['torque'], value['inertia'] + value['coriolis']
+                               + value['gravity'] + value['friction'], rtol=0, atol=1e-6)
+
+
+def test_ros1_bag_input(tmp_path, samples):
+    from rosbags.rosbag1 import Writer as Ros1Writer
+    from rosbags.typesys import get_typestore, Stores
+    noetic = get_typestore(Stores.ROS1_NOETIC)
+    JointState = noetic.types['sensor_msgs/msg/JointState']
+    Header = noetic.types['std_msgs/msg/Header']
+    Time = noetic.types['builtin_interfaces/msg/Time']
+    source = tmp_path / 'in.bag'
+    names = [MODEL_NAMES[i] for i in ORDER]
+    count = 200
+    with Ros1Writer(source) as writer:
+        connection = writer.add_connection('/joint_states', JOINT_STATE, typestore=noetic)
+        for k in range(count):
+            stamp = int(samples.stamp_ns[k])
+            message = JointState(
+                header=Header(seq=k, stamp=Time(sec=stamp // 10**9, nanosec=stamp % 10**9),
+                              frame_id='world'),
+                name=names, position=samples.q[k, ORDER], velocity=samples.qd[k, ORDER],
+                effort=np.zeros(0))
+            writer.write(connection, stamp, noetic.serialize_ros1(message, JOINT_STATE))
+    output = tmp_path / 'out'
+    result = run_tool('process_bag', source, output)
+    assert result.returncode == 0, result.stderr
+    topics = read_bag(output)
+    copies = topics['/joint_states']
+    assert len(copies) == count
+    np.testing.assert_array_equal([m.position for _, _, m in copies], samples.q[:count, ORDER])
+    gravity = topics['/inverse_dynamics/gravity']
+    assert [m.header.frame_id for _, _, m in gravity] == ['world'] * count
+    assert [stamp_ns(m) for _, _, m in gravity] == samples.stamp_ns[:count].tolist()
+    np.testing.assert_allclose([m.effort for _, _, m in gravity], MODEL.inverse_dynamics(
+        samples.q[:count], 0 * samples.q[:count], 0 * samples.q[:count]).gravity, atol=1e-9)
+
+
+# ------------------------------------------------------------------- bad input
+
+def _bad_case(name: str, tmp_path: Path, good: dict[str, Path]) -> tuple[list, Path, Path]:
+    """Build the input of one bad case; return (extra args, input, output)."""
+    source = tmp_path / 'input'
+    output = tmp_path / 'out'
+    args: list = []
+    if name == 'missing input':
+        source = tmp_path / 'nowhere'
+    elif name == 'not a bag':
+        source.mkdir()
+        (source / 'metadata.yaml').write_text('rosbag2_bagfile_information: [not, a, bag]\n')
+    elif name == 'garbage mcap':
+        source = tmp_path / 'input.mcap'
+        source.write_bytes(os.urandom(4096))
+    elif name in ('truncated mcap', 'corrupt mcap chunk'):
+        shutil.copytree(good['mcap'], source)
+        data = source / 'mcap.mcap'
+        raw = bytearray(data.read_bytes())
+        if name == 'truncated mcap':
+            raw = raw[:len(raw) // 2]
+        else:   # overwrite message records in the middle of the first chunk
+            chunk = 8 + 9 + int.from_bytes(raw[9:17], 'little')
+            assert raw[chunk] == 0x06
+            raw[chunk + 20000:chunk + 21000] = b'\xff' * 1000
+        (source / 'mcap.mcap').write_bytes(bytes(raw))
+    elif name == 'truncated sqlite3':
+        shutil.copytree(good['sqlite3'], source)
+        data = source / 'sqlite3.db3'
+        data.write_bytes(data.read_bytes()[:len(data.read_bytes()) // 3])
+    elif name == 'topic absent':
+        source = good['mcap']
+        args = ['--topic', '/robot/joint_states']
+    elif name == 'wrong type':
+        write_bag(source, 'mcap', {'/joint_states': (
+            'std_msgs/msg/String', [(1, serialize(String(data='hi'), 'std_msgs/msg/String'))])})
+    elif name == 'output exists':
+        source = good['mcap']
+        output.mkdir()
+        (output / 'precious.txt').write_text('keep me')
+    elif name == 'output is the input':
+        source = good['mcap']
+        output = source
+        args = ['--overwrite']
+    elif name == 'bad config':
+        source = good['mcap']
+        config = tmp_path / 'bad.yaml'
+        config.write_text((REPO / 'config' / 'prr.yaml').read_text().replace(
+            'mass: 50.0', 'mass: -5.0', 1))
+        args = ['--config', config]
+    elif name == 'too few samples':
+        write_bag(source, 'mcap', {'/joint_states': (JOINT_STATE, [
+            (k, serialize(joint_state(k, MODEL_NAMES, [0, 0, 0]))) for k in (1, 2)])})
+    return args, source, output
+
+
+BAD_CASES = {
+    'missing input': (1, 'does not exist'),
+    'not a bag': (1, 'cannot read bag'),
+    'garbage mcap': (1, 'cannot read bag'),
+    'truncated mcap': (1, 'cannot read bag'),
+    'corrupt mcap chunk': (1, 'cannot read bag'),
+    'truncated sqlite3': (1, 'cannot read bag'),
+    'topic absent': (1, "topics there: /joint_states (sensor_msgs/msg/JointState)"),
+    'wrong type': (1, 'has type std_msgs/msg/String, expected sensor_msgs/msg/JointState'),
+    'output exists': (1, 'exists (use --overwrite to replace it)'),
+    'output is the input': (1, 'would overwrite the input'),
+    'bad config': (2, 'link1.mass must be > 0'),
+    'too few samples': (1, 'has 2 usable JointState samples'),
+}
+
+
+@pytest.fixture(scope='module')
+def small_bags(tmp_path_factory, samples):
+    """Return 0.2 s of the trajectory in both storages."""
+    root = tmp_path_factory.mktemp('small')
+    short = trajectory(0.2)
+    return {storage: write_bag(root / storage, storage,
+                               {'/joint_states': (JOINT_STATE, trajectory_messages(short))})
+            for storage in ('mcap', 'sqlite3')}
+
+
+@pytest.mark.parametrize('case', sorted(BAD_CASES))
+def test_bad_input(tmp_path, small_bags, case):
+    args, source, output = _bad_case(case, tmp_path, small_bags)
+    code, message = BAD_CASES[case]
+    before = tree_hash(source) if source.exists() else None
+    output_before = tree_hash(output) if output.exists() else None
+    entries = sorted(p.name for p in tmp_path.iterdir())
+    result = run_tool('process_bag', source, output, *args)
+    assert result.returncode == code, result.stderr
+    assert message in result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith('process_bag: error: '), result.stderr
+    assert result.stdout == ''
+    assert sorted(p.name for p in tmp_path.iterdir()) == entries   # nothing left behind
+    assert (tree_hash(source) if source.exists() else None) == before
+    assert (tree_hash(output) if output.exists() else None) == output_before
+
+
+def test_overwrite_replaces_output(tmp_path, small_bags):
+    output = tmp_path / 'out'
+    output.mkdir()
+    (output / 'old.txt').write_text('old')
+    result = run_tool('process_bag', small_bags['sqlite3'], output, '--overwrite',
+                      '--storage', 'sqlite3')
+    assert result.returncode == 0, result.stderr
+    assert sorted(p.name for p in output.iterdir()) == ['metadata.yaml', 'out.db3']
+    assert len(read_bag(output)['/inverse_dynamics/torque']) == 200
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['out']
+
+
+@pytest.fixture(scope='module')
+def long_bag(tmp_path_factory):
+    """Return 150,000 messages (2.5 min at 1 kHz): long enough to interrupt a run."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    path = tmp_path_factory.mktemp('long') / 'bag'
+    samples = trajectory(150.0)
+    encoder = bags.JointStateEncoder(MODEL_NAMES)
+    block = encoder.encode(samples.stamp_ns // 10**9, samples.stamp_ns % 10**9, '', samples.q,
+                           samples.qd, np.zeros_like(samples.q))
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        connection = writer.add_connection('/joint_states', JOINT_STATE,
+                                           typestore=bags.jazzy_typestore())
+        for stamp, row in zip(samples.stamp_ns.tolist(), block):
+            writer.write(connection, stamp, row.tobytes())
+    return path
+
+
+@pytest.mark.parametrize('signum, code, word', [(signal.SIGINT, 130, 'interrupted'),
+                                                (signal.SIGTERM, 143, 'terminated')])
+def test_interrupt_leaves_nothing(tmp_path, long_bag, signum, code, word):
+    output = tmp_path / 'out'
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    child = subprocess.Popen([sys.executable, '-m', 'prr_dynamics_ros.process_bag', long_bag,
+                              output, '--csv', tmp_path / 'rows.csv'], env=env,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 30
+    while not any(p.name.endswith('.partial') for p in tmp_path.iterdir()):
+        assert child.poll() is None and time.monotonic() < deadline
+        time.sleep(0.01)
+    time.sleep(0.2)
+    child.send_signal(signum)
+    stdout, stderr = child.communicate(timeout=60)
+    assert child.returncode == code, stderr
+    assert word in stderr and 'Traceback' not in stderr
+    assert list(tmp_path.iterdir()) == []
