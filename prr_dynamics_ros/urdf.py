@@ -14,13 +14,19 @@ order from the root.  Conventions:
 * Every link rigidly attached to a chain link (through fixed joints only) is
   merged into it: masses add, centres of mass average, inertia tensors are
   rotated into the chain link's frame and shifted (parallel-axis theorem).
-  Links beyond ``tip_link``, and links behind a moving joint that is not on
-  the chain (the Panda's fingers when the tip is its hand), are left out and
-  listed in :attr:`UrdfChain.dropped_links`.  ``fixed_joints`` turns named
-  moving joints into fixed ones at position 0 (e.g. to keep a gripper's mass).
+  Links beyond ``tip_link``, links behind a moving joint that is not on the
+  chain (the Panda's fingers when the tip is its hand), and links above
+  ``root_link`` are left out and listed in :attr:`UrdfChain.dropped_links`.
+  ``fixed_joints`` turns named moving joints into fixed ones at position 0
+  (e.g. to keep a gripper's mass on the arm).
+* Rotations: an rpy angle within 1e-9 rad of a multiple of π/2 is taken as
+  exact (:func:`rpy_matrix`).
 * A link without ``<inertial>``, or with mass 0 and a zero inertia tensor
   (the dummy frames of many URDFs), is massless.  Otherwise the mass must be
   > 0 and the inertia tensor positive definite.
+* ``mimic`` joints are chain joints like any other (their τ is what holds
+  them to their mimicked joint), and a revolute or prismatic joint without
+  ``<limit>`` has no limits.
 * URDF has no gravity: it is an argument, in the root link's frame (m/s²),
   by default [0, 0, −9.81].  The PRR of ``urdf/prr.urdf`` needs
   [−9.81, 0, 0] (see ``config/prr.yaml``).
@@ -145,7 +151,8 @@ def urdf_chain(source: str | os.PathLike, root_link: str | None = None,
     document, origin = _read(source)
     gravity_vector = _gravity(gravity)
     robot = _parse_xml(document, origin)
-    links, joints = _elements(robot, set(fixed_joints))
+    fixed = {fixed_joints} if isinstance(fixed_joints, str) else set(fixed_joints)
+    links, joints = _elements(robot, fixed)
     return _build(robot.get('name', ''), links, joints, root_link, tip_link, gravity_vector)
 
 
@@ -177,8 +184,10 @@ def describe(chain: SerialChain) -> str:
 
 def _read(source: str | os.PathLike) -> tuple[str, str]:
     """Return the XML text and a description of where it came from."""
-    if isinstance(source, str) and source.lstrip().startswith('<'):
-        return source, 'URDF string'
+    if isinstance(source, str):
+        text = source.lstrip('\ufeff \t\r\n')
+        if text.startswith('<') or '\n' in text or len(text) > 4096:
+            return text, 'URDF string'
     if not isinstance(source, (str, os.PathLike)):
         raise UrdfError(f'URDF source must be XML text or a file path, '
                         f'got {type(source).__name__}')

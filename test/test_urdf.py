@@ -166,6 +166,17 @@ def test_string_and_file_give_the_same_robot():
     np.testing.assert_array_equal(a.torque, b.torque)
 
 
+def test_robot_description_forms():
+    text = UR5.read_text()
+    # A BOM or leading blank lines, as a parameter may carry, are still XML text.
+    assert load_urdf('\ufeff\n  ' + text).joint_names == load_urdf(UR5).joint_names
+    # One joint name is accepted for fixed_joints, as well as a list.
+    assert load_urdf(PANDA, fixed_joints='panda_finger_joint1',
+                     tip_link='panda_leftfinger').dof == 7
+    with pytest.raises(UrdfError, match="cannot read URDF file '/': Is a directory"):
+        load_urdf('/')
+
+
 def test_continuous_joint_has_no_limits_and_axis_is_normalised():
     text, _ = random_urdf(0, joints=3)
     joints = urdf_chain(text).chain.joints
