@@ -594,7 +594,7 @@ class _Cdr:
 def _f64_bytes(values: np.ndarray) -> np.ndarray:
     """(K, m) floats as (K, 8m) little-endian bytes."""
     values = np.ascontiguousarray(values, dtype='<f8')
-    return values.view(np.uint8).reshape(values.shape[0], -1)
+    return values.view(np.uint8).reshape(values.shape[0], 8 * values.shape[1])
 
 
 class JointStateEncoder:
@@ -662,7 +662,7 @@ class MassMatrixEncoder:
         count = len(matrices)
         out = np.empty((count, self._template.size), np.uint8)
         out[:] = self._template
-        out[:, self._offset:] = _f64_bytes(np.reshape(matrices, (count, -1)))
+        out[:, self._offset:] = _f64_bytes(np.reshape(matrices, (count, self.dof * self.dof)))
         return out
 
 
@@ -697,14 +697,24 @@ class _McapStorage(McapWriter):
     def write_messages(self, ids: Sequence[int], times: Sequence[int],
                        datas: Sequence[bytes | memoryview]) -> None:
         """Write messages one by one (any sizes), in the given order."""
+        bio = self.chunk.bio
+        pending: dict[int, tuple[list[int], list[int]]] = defaultdict(lambda: ([], []))
         for channel, time, data in zip(ids, times, datas):
-            offset = self.chunk.bio.tell()
-            self.chunk.bio.write(struct.pack('<BQHIQQ', 0x05, 22 + len(data), channel, 0,
-                                             time, time))
-            self.chunk.bio.write(data)
-            self._account([channel], np.array([time], np.int64), [np.array([offset])])
-            if self.chunk.bio.tell() > MCAP_CHUNK_BYTES:
+            entries = pending[channel]
+            entries[0].append(time)
+            entries[1].append(bio.tell())
+            bio.write(struct.pack('<BQHIQQ', 0x05, 22 + len(data), channel, 0, time, time))
+            bio.write(data)
+            if bio.tell() > MCAP_CHUNK_BYTES:
+                self._flush(pending)
+                pending.clear()
                 self.close_chunk()
+                bio = self.chunk.bio
+        self._flush(pending)
+
+    def _flush(self, pending: Mapping[int, tuple[list[int], list[int]]]) -> None:
+        for channel, (times, offsets) in pending.items():
+            self._account([channel], np.array(times, np.int64), [np.array(offsets, np.int64)])
 
     def write_rows(self, ids: Sequence[int], times: np.ndarray,
                    payloads: Sequence[np.ndarray]) -> None:
@@ -754,6 +764,7 @@ class _McapStorage(McapWriter):
             entries = np.empty((sum(len(t) for t, _ in parts), 2), '<u8')
             entries[:, 0] = np.concatenate([t for t, _ in parts])
             entries[:, 1] = np.concatenate([o for _, o in parts])
+            entries = entries[np.lexsort((entries[:, 1], entries[:, 0]))]   # by log time
             rec = BytesIO()
             rec.write(struct.pack('<HI', channel, entries.nbytes))
             rec.write(entries.tobytes())
@@ -870,21 +881,40 @@ class DynamicsBagWriter:
         count = len(sec)
         if count == 0 and not len(copies):
             return
-        uniform = (count == len(copies) and len(set(frame_ids)) == 1
-                   and None not in copies and len(set(map(len, copies))) == 1)
+        uniform = (len(set(frame_ids)) <= 1 and None not in copies
+                   and len(set(map(len, copies))) == 1)
         try:
             if uniform:
-                block = np.frombuffer(b''.join(copies), np.uint8).reshape(count, -1)
-                payloads = [self._states.encode(sec, nanosec, frame_ids[0], position, velocity,
-                                                terms[term]) for term in self.terms]
-                payloads.append(self._matrices.encode(mass_matrix))
-                self._writer.write_rows([self._input, *self._outputs], log_time,
-                                        [block, *payloads])
+                self._write_blocks(log_time, copies, kept, sec, nanosec,
+                                   frame_ids[0] if count else '', position, velocity, terms,
+                                   mass_matrix)
             else:
                 self._write_each(log_time, copies, kept, sec, nanosec, frame_ids, position,
                                  velocity, terms, mass_matrix)
         except (WriterError, OSError) as error:
             raise BagError(f'cannot write bag: {_describe(error)}') from None
+
+    def _write_blocks(self, log_time: np.ndarray, copies: Sequence[bytes], kept: np.ndarray,
+                      sec: np.ndarray, nanosec: np.ndarray, frame_id: str, position: np.ndarray,
+                      velocity: np.ndarray, terms: Mapping[str, np.ndarray],
+                      mass_matrix: np.ndarray) -> None:
+        """Write runs of kept samples as blocks, dropped messages (copy only) one by one."""
+        block = np.frombuffer(b''.join(copies), np.uint8).reshape(len(copies), -1)
+        payloads = [self._states.encode(sec, nanosec, frame_id, position, velocity, terms[term])
+                    for term in self.terms]
+        payloads.append(self._matrices.encode(mass_matrix))
+        change = np.flatnonzero(np.diff(kept.astype(np.int8))) + 1
+        edges = [0, *change.tolist(), len(kept)]
+        sample = 0
+        for begin, end in zip(edges[:-1], edges[1:]):
+            if kept[begin]:
+                rows = slice(sample, sample + end - begin)
+                self._writer.write_rows([self._input, *self._outputs], log_time[begin:end],
+                                        [block[begin:end], *(p[rows] for p in payloads)])
+                sample += end - begin
+            else:
+                self._writer.write_messages([self._input] * (end - begin),
+                                            log_time[begin:end].tolist(), block[begin:end])
 
     def _write_each(self, log_time: np.ndarray, copies: Sequence[bytes | None], kept: np.ndarray,
                     sec: np.ndarray, nanosec: np.ndarray, frame_ids: Sequence[str],

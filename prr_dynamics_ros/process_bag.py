@@ -228,7 +228,7 @@ def process(source: str | Path, output: str | Path, model: RobotModel, *,
                                                       return_counts=True)):
                         summary.dropped[bags.DROP_REASONS[int(code)]] += int(count)
                 elif summary.messages - sum(summary.dropped.values()) < 3:
-                    raise BagError(_too_few(topic, source, summary))
+                    raise BagError(_too_few(topic, source, summary, model.joint_names))
                 q, qd, qdd = derivatives.pop(final)
                 kept_rows = np.flatnonzero(pending.states.status == bags.OK)
                 cut = len(pending.copies) if final else (
@@ -268,12 +268,16 @@ def _drop_non_increasing(states: JointStates, last: int | None) -> int | None:
     return int(running[-1])
 
 
-def _too_few(topic: str, source: str | Path, summary: Summary) -> str:
+def _too_few(topic: str, source: str | Path, summary: Summary, joint_names: Sequence[str]
+             ) -> str:
     reasons = ', '.join(f'{n} {r}' for r, n in summary.dropped.most_common())
     usable = summary.messages - sum(summary.dropped.values())
-    return (f'topic {topic!r} in bag {str(source)!r} has {usable} usable JointState samples '
+    text = (f'topic {topic!r} in bag {str(source)!r} has {usable} usable JointState samples '
             f'of {summary.messages} messages (need at least 3)'
             + (f'; dropped: {reasons}' if reasons else ''))
+    if summary.dropped[bags.DROP_REASONS[bags.MISSING_JOINT]]:
+        text += f' (the model\'s joints: {", ".join(joint_names)})'
+    return text
 
 
 # -------------------------------------------------------------------------- CLI

@@ -203,6 +203,7 @@ def test_bad_samples_are_dropped_and_counted(tmp_path, samples):
     assert [raw for _, raw, _ in topics['/joint_states']] == [raw for _, raw, _ in inputs]
     for topic in [f'/inverse_dynamics/{t}' for t in TERMS] + ['/inverse_dynamics/mass_matrix']:
         assert [t for t, _, _ in topics[topic]] == [inputs[k][0] for k in kept]
+    assert check_mcap_indexes(output / 'out.mcap') == len(inputs) + 5 * len(kept)
     torque = np.array([m.effort for _, _, m in topics['/inverse_dynamics/torque']])
     exact = MODEL.inverse_dynamics(samples.q[kept], samples.qd[kept], samples.qdd[kept]).torque
     scale = np.abs(exact).max(axis=0)
@@ -354,6 +355,9 @@ def _bad_case(name: str, tmp_path: Path, good: dict[str, Path]) -> tuple[list, P
         config.write_text((REPO / 'config' / 'prr.yaml').read_text().replace(
             'mass: 50.0', 'mass: -5.0', 1))
         args = ['--config', config]
+    elif name == 'joints not in the model':
+        write_bag(source, 'mcap', {'/joint_states': (JOINT_STATE, [
+            (1, serialize(joint_state(1, ['a', 'b', 'c'], [0, 0, 0])))])})
     elif name == 'too few samples':
         write_bag(source, 'mcap', {'/joint_states': (JOINT_STATE, [
             (k, serialize(joint_state(k, MODEL_NAMES, [0, 0, 0]))) for k in (1, 2)])})
@@ -373,6 +377,7 @@ BAD_CASES = {
     'output is the input': (1, 'would overwrite the input'),
     'bad config': (2, 'link1.mass must be > 0'),
     'too few samples': (1, 'has 2 usable JointState samples'),
+    'joints not in the model': (1, "1 missing joint (the model's joints: joint1, joint2"),
 }
 
 
