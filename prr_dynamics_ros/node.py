@@ -225,7 +225,10 @@ class InverseDynamicsNode(Node):
         now = time.monotonic()
         if now - self._last_warning.get(key, -math.inf) >= self.settings['warn_throttle_period']:
             self._last_warning[key] = now
-            (self.get_logger().warning if warning else self.get_logger().info)(text)
+            if warning:
+                self.get_logger().warning(text)
+            else:
+                self.get_logger().info(text)
 
     def close(self) -> str:
         """Close the bag (index and metadata written); return a summary of the run."""

@@ -64,6 +64,7 @@ class BagRecorder:
         except (WriterError, OSError) as error:
             raise RecordingError(f'cannot create bag {os.fspath(self.path)}: {error}') from None
         self.counts: dict[str, int] = {}
+        self._msgdefs: dict[str, Any] = {}
 
     def add_topic(self, topic: str, msgtype: str, qos_depth: int = 10) -> Connection:
         """Register ``topic`` of type ``msgtype`` (e.g. ``sensor_msgs/msg/JointState``)."""
@@ -72,11 +73,19 @@ class BagRecorder:
             topic, msgtype, typestore=self._typestore,
             offered_qos_profiles=[offered_qos(qos_depth)])
         self.counts[topic] = 0
+        self._msgdefs[msgtype] = self._typestore.get_msgdef(msgtype)
         return connection
 
     def write(self, connection: Connection, message: Any, timestamp_ns: int) -> None:
-        """Serialise the rclpy ``message`` and store it at ``timestamp_ns`` (receive time)."""
-        self.write_serialized(connection, serialize_message(message), timestamp_ns)
+        """
+        Serialise the rclpy ``message`` and store it at ``timestamp_ns`` (receive time).
+
+        ``serialize_message`` (rmw_fastrtps) returns a buffer of the estimated
+        size, which can run past the end of the CDR data; the bag gets the
+        exact CDR bytes (size from the type store), as strict readers require.
+        """
+        size = 4 + self._msgdefs[connection.msgtype].getsize_cdr(0, message, self._typestore)
+        self.write_serialized(connection, serialize_message(message)[:size], timestamp_ns)
 
     def write_serialized(self, connection: Connection, data: bytes, timestamp_ns: int) -> None:
         """Store an already CDR-serialised message."""

@@ -83,12 +83,15 @@ class TrajectoryPublisher(Node):
         if self.start_ns is None:
             if self.publisher.get_subscription_count() < self.wait_for:
                 return
-            self.start_ns = now.nanoseconds
+            self.start_ns = -1  # the first message goes out at the next tick
             self.get_logger().info(
                 f'publishing q1 = {self.amplitudes[0]:g} sin t, q2 = {self.amplitudes[1]:g} '
                 f'cos 2t, q3 = {self.amplitudes[2]:g} sin 3t on {self.publisher.topic_name} '
                 f'at {self.rate:g} Hz'
                 + (f' for {self.duration:g} s' if self.duration else ''))
+            return
+        if self.start_ns < 0:
+            self.start_ns = now.nanoseconds
         t = (now.nanoseconds - self.start_ns) * 1e-9
         if self.duration and t > self.duration:
             self.done = True

@@ -1,0 +1,210 @@
+"""
+Test helpers for the live node: start installed executables, talk to them with real rclpy.
+
+Nothing here is mocked: the node runs as its own process (the executable
+installed by ``colcon build``), DDS runs on loopback, and the test process
+publishes and subscribes with rclpy in its own context.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from prr_dynamics_ros.trajectory import report_trajectory
+
+#: Stamp of trajectory time 0 [ns]: epoch-like, so float seconds would lose precision.
+T0_NS = 1_700_000_000_000_000_000
+#: 1 kHz samples.
+DT_NS = 1_000_000
+TERMS = ('torque', 'inertia', 'coriolis', 'gravity')
+
+
+def ros_env(colcon_install: Any) -> dict[str, str]:
+    """Environment of the sourced workspace plus the ROS networking variables of this run."""
+    env = dict(colcon_install.env)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['ROS_DOMAIN_ID'] = os.environ['ROS_DOMAIN_ID']
+    return env
+
+
+class Process:
+    """An installed executable running in the background, its output in a log file."""
+
+    def __init__(self, colcon_install: Any, name: str, args: Sequence[str], log: Path) -> None:
+        self.log_path = log
+        self._log = open(log, 'w', encoding='utf-8')
+        self.popen = subprocess.Popen([str(colcon_install.executable(name)), *args],
+                                      env=ros_env(colcon_install), stdout=self._log,
+                                      stderr=subprocess.STDOUT)
+
+    def output(self) -> str:
+        """Everything the process printed so far."""
+        return self.log_path.read_text(encoding='utf-8')
+
+    def stop(self, sig: int = signal.SIGINT, timeout: float = 20.0) -> int:
+        """Send ``sig`` and wait for the exit code."""
+        if self.popen.poll() is None:
+            self.popen.send_signal(sig)
+        try:
+            return self.popen.wait(timeout=timeout)
+        finally:
+            self._log.close()
+
+    def kill(self) -> None:
+        """Kill the process if it still runs (test clean-up)."""
+        if self.popen.poll() is None:
+            self.popen.kill()
+            self.popen.wait()
+        self._log.close()
+
+
+def run(colcon_install: Any, name: str, args: Sequence[str], timeout: float = 30.0
+        ) -> subprocess.CompletedProcess:
+    """Run an installed executable to completion."""
+    return subprocess.run([str(colcon_install.executable(name)), *args],
+                          env=ros_env(colcon_install), capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def sample(k: int, amplitudes: Sequence[float] = (1.0, 1.0, 1.0)
+           ) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+    """Stamp [ns] and exact q, q̇, q̈ of the report trajectory at sample ``k`` (1 kHz)."""
+    q, qd, qdd = report_trajectory(k * DT_NS * 1e-9, amplitudes)
+    return T0_NS + k * DT_NS, q, qd, qdd
+
+
+def joint_state(stamp_ns: int, names: Sequence[str], position: Sequence[float],
+                velocity: Sequence[float] = (), frame_id: str = 'base') -> JointState:
+    """Build an rclpy JointState."""
+    message = JointState(name=list(names), position=[float(x) for x in position],
+                         velocity=[float(x) for x in velocity])
+    message.header.stamp.sec, message.header.stamp.nanosec = divmod(stamp_ns, 10**9)
+    message.header.frame_id = frame_id
+    return message
+
+
+def stamp_ns(message: Any) -> int:
+    """Header stamp of a message [ns]."""
+    return message.header.stamp.sec * 10**9 + message.header.stamp.nanosec
+
+
+class Peer:
+    """
+    The test's side of the node: a publisher on its input, subscribers on every output.
+
+    ``received[topic]`` lists the messages received on each output, in order;
+    every input makes the node publish on all outputs in turn, so the mass
+    matrices (which carry no header) line up with the JointState outputs.
+    """
+
+    def __init__(self, context: rclpy.Context, input_topic: str, namespace: str,
+                 terms: Sequence[str] = TERMS) -> None:
+        self.node = rclpy.create_node(f'test_peer_{os.getpid()}_{id(self)}', context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        qos = QoSProfile(depth=10000)
+        self.publisher = self.node.create_publisher(JointState, input_topic, qos)
+        self.topics = [f'{namespace}/{term}' for term in terms] + [f'{namespace}/mass_matrix']
+        self.torque_topic = self.topics[0]
+        self.received: dict[str, list[Any]] = {topic: [] for topic in self.topics}
+        self.stamps: set[int] = set()
+        self.subscriptions = [
+            self.node.create_subscription(
+                Float64MultiArray if topic.endswith('mass_matrix') else JointState, topic,
+                self._receiver(topic), qos)
+            for topic in self.topics]
+
+    def _receiver(self, topic: str) -> Callable[[Any], None]:
+        got = self.received[topic]
+        if topic != self.torque_topic:
+            return got.append
+
+        def receive(message: Any) -> None:
+            got.append(message)
+            self.stamps.add(stamp_ns(message))
+        return receive
+
+    def spin_until(self, condition: Callable[[], bool], timeout: float, what: str) -> None:
+        """Process callbacks until ``condition()``; fail after ``timeout`` seconds."""
+        deadline = time.monotonic() + timeout
+        while not condition():
+            if time.monotonic() > deadline:
+                raise AssertionError(f'timed out after {timeout} s waiting for {what}')
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def wait_connected(self, timeout: float = 20.0) -> None:
+        """Wait until the node has subscribed to the input and published every output."""
+        self.spin_until(lambda: self.publisher.get_subscription_count() >= 1
+                        and all(s.get_publisher_count() >= 1 for s in self.subscriptions),
+                        timeout, 'the node to match the test topics')
+
+    def _complete(self, stamps: Sequence[int]) -> bool:
+        counts = {len(got) for got in self.received.values()}
+        return len(counts) == 1 and self.stamps.issuperset(stamps)
+
+    def wait_for_stamps(self, stamps: Sequence[int], timeout: float = 20.0) -> None:
+        """Wait until outputs for all ``stamps`` arrived on every output topic."""
+        self.spin_until(lambda: self._complete(stamps), timeout,
+                        f'outputs for {len(stamps)} stamps on every output topic')
+
+    def send(self, messages: Sequence[JointState], expected: Sequence[int],
+             chunk: int = 50, timeout: float = 20.0) -> None:
+        """
+        Publish ``messages`` in chunks and wait for the outputs at the ``expected`` stamps.
+
+        Waiting after each chunk keeps the node's input queue from overflowing
+        whatever the machine's load: the stamps, not the wall clock, set the
+        sample times.
+        """
+        expected = set(expected)
+        for start in range(0, len(messages), chunk):
+            block = messages[start:start + chunk]
+            for message in block:
+                self.publisher.publish(message)
+            self.wait_for_stamps([stamp_ns(m) for m in block if stamp_ns(m) in expected],
+                                 timeout)
+        self.wait_for_stamps(sorted(expected), timeout)
+
+    def outputs(self, stamp: int) -> dict[str, Any]:
+        """Return the message on each output topic for input ``stamp`` (must be unique)."""
+        torque = [i for i, m in enumerate(self.received[self.torque_topic])
+                  if stamp_ns(m) == stamp]
+        assert len(torque) == 1, f'{len(torque)} torque messages for stamp {stamp}'
+        return {topic: got[torque[0]] for topic, got in self.received.items()}
+
+    def prime(self, names: Sequence[str], first_k: int, velocities: bool = True,
+              timeout: float = 20.0, each: Callable[[], None] = lambda: None) -> int:
+        """
+        Publish valid samples from ``first_k`` until outputs arrive; return the next k.
+
+        Absorbs the moment right after discovery when DDS may not deliver yet;
+        ``each`` runs before each sample.
+        """
+        k = first_k
+        deadline = time.monotonic() + timeout
+        while not self.stamps:
+            if time.monotonic() > deadline:
+                raise AssertionError('no output from the node')
+            stamp, q, qd, _ = sample(k)
+            each()
+            self.publisher.publish(joint_state(stamp, names, q, qd if velocities else ()))
+            k += 1
+            self.executor.spin_once(timeout_sec=0.02)
+        return k
+
+    def destroy(self) -> None:
+        """Destroy the test node."""
+        self.executor.shutdown()
+        self.node.destroy_node()
