@@ -456,3 +456,38 @@ def test_interrupt_leaves_nothing(tmp_path, long_bag, signum, code, word):
     assert child.returncode == code, stderr
     assert word in stderr and 'Traceback' not in stderr
     assert list(tmp_path.iterdir()) == []
+
+
+def _run_on_terminal(*args) -> bytes:
+    """Run process_bag with a pseudo-terminal (100 columns) as stdout and stderr."""
+    import fcntl
+    import pty
+    import struct
+    import termios
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    pid, fd = pty.fork()
+    if pid == 0:   # the child: exec at once
+        os.execve(sys.executable, [sys.executable, '-m', 'prr_dynamics_ros.process_bag',
+                                   *map(str, args)], env)
+    fcntl.ioctl(fd, termios.TIOCSWINSZ, struct.pack('HHHH', 24, 100, 0, 0))
+    output = b''
+    while True:
+        try:
+            chunk = os.read(fd, 65536)
+        except OSError:   # EIO once the child has exited
+            break
+        if not chunk:
+            break
+        output += chunk
+    _, status = os.waitpid(pid, 0)
+    os.close(fd)
+    assert os.waitstatus_to_exitcode(status) == 0, output
+    return output
+
+
+def test_progress_bar_on_a_terminal_only(tmp_path, trajectory_bags):
+    shown = _run_on_terminal(trajectory_bags['mcap'], tmp_path / 'a')
+    assert b'process_bag:   0%|' in shown and b'msg/s]' in shown
+    bar, summary = shown.rsplit(b'\r', 2)[0], shown.rsplit(b'\r', 2)[1]
+    assert bar.count(b'%|') >= 1 and summary.startswith(b'process_bag: 3000 samples -> ')
+    assert _run_on_terminal(trajectory_bags['mcap'], tmp_path / 'b', '--quiet') == b''
