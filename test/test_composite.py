@@ -3,7 +3,7 @@
 import numpy as np
 
 from urdf_oracle import PANDA, PANDA_FINGERS, random_urdf
-from prr_dynamics_ros import load_robot
+from prr_dynamics_ros import load_robot, tracing
 from prr_dynamics_ros.rnea import composite_dynamics, InverseDynamics, rnea_recursion
 from prr_dynamics_ros.tracing import compile_function, Trace
 from prr_dynamics_ros.urdf import load_urdf
@@ -66,3 +66,19 @@ def test_batch_kernel_work_array_and_inputs():
     for k in range(7):
         np.testing.assert_allclose(single(a[k], b[k]),
                                    [float(np.broadcast_to(w, (7,))[k]) for w in expected])
+
+
+def test_batch_sine_and_cosine_of_any_argument():
+    # The batch kernels take sin and cos from tan(x/2): check them on every
+    # quadrant, the half-turn, and on an argument that is itself computed.
+    trace = Trace()
+    (x,) = trace.inputs('x', 1)
+    y = x * 3.0 - 1.0
+    outputs = [tracing.sin(x), tracing.cos(x), tracing.cos(y), tracing.sin(y) * x]
+    kernel = compile_function(trace, [x], outputs, batch=True)
+    a = np.concatenate([np.linspace(-20, 20, 4001), [np.pi, -np.pi, np.pi / 2, 0.0, 1e-300]])
+    got = kernel(a)
+    b = 3.0 * a - 1.0
+    for value, want, scale in zip(got, [np.sin(a), np.cos(a), np.cos(b), np.sin(b) * a],
+                                  [1.0, 1.0, 1.0, 20.0]):
+        np.testing.assert_allclose(value, want, rtol=0, atol=5e-16 * scale)
