@@ -1,15 +1,103 @@
-"""``make demo``: the package's main job, end to end, on this machine."""
+"""
+``make demo``: the live pipeline end to end on this machine.
+
+Starts ``inverse_dynamics_node`` recording to a bag, runs
+``trajectory_publisher`` for one period of the report trajectory (2π s at
+1 kHz), stops the node with SIGINT (the bag is closed properly), and prints
+where the bag is with a summary: messages per topic, peak |torque| per joint.
+Every ROS process runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``.
+"""
 
 from __future__ import annotations
 
+import math
+import os
+import signal
+import subprocess
 import sys
+import time
+from pathlib import Path
 
-from .dynamics_table import main as table
+import numpy as np
+from rosbags.rosbag2 import Reader
+from rosbags.typesys import Stores, get_typestore
+
+from . import topics
+from .model import load_robot
+
+REPO = Path(__file__).resolve().parent.parent
+PERIOD = 2.0 * math.pi
+UNITS = {'prismatic': 'N', 'revolute': 'N·m'}
+
+
+def ros_environment() -> dict[str, str]:
+    """Environment for the ROS processes: discovery on loopback, this package importable."""
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    path = env.get('PYTHONPATH')
+    env['PYTHONPATH'] = str(REPO) + (os.pathsep + path if path else '')
+    return env
+
+
+def run_live_demo(output_dir: Path, duration: float = PERIOD, rate: float = 1000.0) -> Path:
+    """
+    Run node and trajectory publisher for ``duration`` s; return the recorded bag's path.
+
+    The bag is ``output_dir/bag`` (mcap); ``output_dir`` is created and the
+    bag must not exist yet.
+    """
+    output_dir.mkdir(parents=True, exist_ok=True)
+    bag = output_dir / 'bag'
+    env = ros_environment()
+    node = subprocess.Popen([sys.executable, '-m', 'prr_dynamics_ros.node', '--ros-args',
+                             '-p', f'record_bag:={bag}'], env=env)
+    try:
+        publisher = subprocess.run(
+            [sys.executable, '-m', 'prr_dynamics_ros.trajectory_publisher', '--ros-args',
+             '-p', f'duration:={duration!r}', '-p', f'rate:={rate!r}',
+             '-p', 'wait_for_subscribers:=1'],
+            env=env, timeout=duration + 60.0)
+        if publisher.returncode != 0:
+            raise RuntimeError(f'trajectory_publisher exited with {publisher.returncode}')
+        time.sleep(0.5)  # let the node drain its input queue before it stops
+        node.send_signal(signal.SIGINT)
+        if node.wait(timeout=30.0) != 0:
+            raise RuntimeError(f'inverse_dynamics_node exited with {node.returncode}')
+    finally:
+        if node.poll() is None:
+            node.kill()
+            node.wait()
+    return bag
+
+
+def summarize_bag(bag: Path) -> str:
+    """Messages per topic and peak |torque| per joint of a bag the node recorded."""
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    model = load_robot()
+    torque_topic = topics.output_topic('torque')
+    torques = []
+    with Reader(bag) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        for connection, _, data in reader.messages(
+                [c for c in reader.connections if c.topic == torque_topic]):
+            torques.append(typestore.deserialize_cdr(data, connection.msgtype).effort)
+    lines = [f'bag: {bag}', 'messages per topic:']
+    lines += [f'  {topic:<32} {count:>7}' for topic, count in counts.items()]
+    if torques:
+        peak = np.abs(np.array(torques)).max(axis=0)
+        lines.append('peak |torque| per joint:')
+        lines += [f'  {joint.name:<8} {value:10.3f} {UNITS[joint.type]}'
+                  for joint, value in zip(model.chain.joints, peak)]
+    return '\n'.join(lines)
 
 
 def main() -> int:
-    """Print the inverse-dynamics table along the report's test trajectory."""
-    return table([])
+    """Run the live demo into ``output/demo_<timestamp>/`` and print the summary."""
+    output_dir = REPO / 'output' / time.strftime('demo_%Y%m%d_%H%M%S')
+    print(f'Live pipeline: inverse_dynamics_node recording, trajectory_publisher for one '
+          f'period ({PERIOD:.3f} s at 1 kHz), then SIGINT', flush=True)
+    bag = run_live_demo(output_dir)
+    print(summarize_bag(bag))
+    return 0
 
 
 if __name__ == '__main__':

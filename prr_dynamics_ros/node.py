@@ -16,6 +16,7 @@ installed copy) and the node settings in :data:`NODE_SETTINGS`.
 from __future__ import annotations
 
 import array
+import gc
 import math
 import sys
 import time
@@ -147,12 +148,13 @@ class InverseDynamicsNode(Node):
         self._publications.append(
             (self.create_publisher(Float64MultiArray, f'~/{topics.MASS_MATRIX}',
                                    QoSProfile(depth=depth)), self.outputs.mass_matrix))
-        self.subscription = self.create_subscription(
-            JointState, topics.JOINT_STATES, self._on_joint_state,
-            QoSProfile(depth=settings['input_qos_depth']))
         if settings['record_bag']:
             self._start_recording(settings['record_bag'], settings['record_storage'])
         self.add_on_set_parameters_callback(self._refuse_changes)
+        # Last, so that no input waits in the queue while the rest is set up.
+        self.subscription = self.create_subscription(
+            JointState, topics.JOINT_STATES, self._on_joint_state,
+            QoSProfile(depth=settings['input_qos_depth']))
         self.get_logger().info(
             f'inverse dynamics of {model.dof} joints {model.joint_names}: '
             f'{self.subscription.topic_name} -> '
@@ -166,7 +168,7 @@ class InverseDynamicsNode(Node):
         except RecordingError as error:
             raise RecordingError(f'record_bag: {error}') from None
         self._input_connection = self.recorder.add_topic(
-            self.subscription.topic_name, topics.JOINT_STATE_TYPE,
+            self.resolve_topic_name(topics.JOINT_STATES), topics.JOINT_STATE_TYPE,
             self.settings['input_qos_depth'])
         self._recordings = [
             (self.recorder.add_topic(publisher.topic_name,
@@ -279,6 +281,10 @@ def main(args: Sequence[str] | None = None) -> int:
             logger = node.get_logger() if node else rclpy.logging.get_logger(robot.NODE_NAME)
             logger.fatal(f'invalid parameter: {error}')
             return EXIT_INVALID
+        # Everything built so far lives as long as the node: keep it out of the
+        # garbage collector's full passes (15 ms each, a latency spike otherwise).
+        gc.collect()
+        gc.freeze()
         spin(node, make_executor(node.settings['executor']))
     finally:
         if node is not None:

@@ -1,0 +1,294 @@
+"""
+Live node benchmark: loss, end-to-end latency and CPU at 1 kHz, and the highest zero-loss rate.
+
+Three processes per run, all with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``:
+a publisher sending JointState at a fixed rate (stamped with the wall clock
+at publish), the node under test, and a subscriber on all five outputs that
+records, for each ``torque`` message, receipt time − input stamp.  The same
+run measures the floor rclpy sets: a bare node that republishes each input on
+the same five topics with no computation, with the default executor and with
+the EventsExecutor the node uses.
+
+    python benchmarks/bench_node.py                 # 60 s at 1 kHz + rate sweep
+    python benchmarks/bench_node.py --duration 10   # shorter
+
+Prints one line per run and the node/bare ratios.  Run by hand, not in CI.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+INPUT = '/bench/joint_states'
+NODE = 'bench_node'
+OUTPUTS = [f'/{NODE}/{t}' for t in ('torque', 'inertia', 'coriolis', 'gravity', 'mass_matrix')]
+NAMES = ['joint1', 'joint2', 'joint3']
+WARMUP = 1.0  # s published before the measured window (frame_id 'w', not counted)
+
+
+def _init_rclpy():
+    import rclpy
+    rclpy.init()
+    return rclpy
+
+
+def _executor(name: str):
+    from rclpy.executors import SingleThreadedExecutor
+    if name == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    return SingleThreadedExecutor()
+
+
+def _spin(rclpy, executor, until=lambda: False) -> None:
+    from rclpy.executors import ExternalShutdownException
+    try:
+        while rclpy.ok() and not until():
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+
+
+def role_bare(executor_name: str) -> None:
+    """Republish each input on the five output topics, no computation."""
+    rclpy = _init_rclpy()
+    from rclpy.qos import QoSProfile
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+    from prr_dynamics_ros.messages import mass_matrix_message
+    node = rclpy.create_node(NODE)
+    qos = QoSProfile(depth=100)
+    joint_pubs = [node.create_publisher(JointState, t, qos) for t in OUTPUTS[:4]]
+    matrix_pub = node.create_publisher(Float64MultiArray, OUTPUTS[4], qos)
+    matrix = mass_matrix_message([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+
+    def republish(message):
+        for publisher in joint_pubs:
+            publisher.publish(message)
+        matrix_pub.publish(matrix)
+    node.create_subscription(JointState, INPUT, republish, qos)
+    executor = _executor(executor_name)
+    executor.add_node(node)
+    _spin(rclpy, executor)
+
+
+def role_publisher(rate: float, duration: float) -> None:
+    """Publish the report trajectory at ``rate`` Hz: WARMUP s, then ``duration`` s measured."""
+    rclpy = _init_rclpy()
+    from rclpy.qos import QoSProfile
+    from sensor_msgs.msg import JointState
+    node = rclpy.create_node('bench_publisher')
+    publisher = node.create_publisher(JointState, INPUT, QoSProfile(depth=100))
+    deadline = time.monotonic() + 30.0
+    while publisher.get_subscription_count() < 1:
+        if time.monotonic() > deadline:
+            raise SystemExit('bench publisher: the node did not subscribe')
+        time.sleep(0.01)
+    time.sleep(0.5)  # let the node's side of discovery finish too
+    period = 1.0 / rate
+    total = int(round((WARMUP + duration) * rate))
+    warm = int(round(WARMUP * rate))
+    start = time.perf_counter()
+    measured = 0
+    for k in range(total):
+        target = start + k * period
+        delay = target - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+        t = k * period
+        message = JointState(name=NAMES, position=[math.sin(t), math.cos(2 * t), math.sin(3 * t)],
+                             velocity=[math.cos(t), -2 * math.sin(2 * t), 3 * math.cos(3 * t)])
+        message.header.frame_id = 'w' if k < warm else 'm'
+        stamp = time.time_ns()
+        message.header.stamp.sec, message.header.stamp.nanosec = divmod(stamp, 10**9)
+        publisher.publish(message)
+        measured += k >= warm
+    elapsed = time.perf_counter() - start
+    print(json.dumps({'published': measured, 'total': total, 'achieved_rate': total / elapsed}),
+          flush=True)
+    node.destroy_node()
+    rclpy.try_shutdown()
+
+
+def role_subscriber(out: str) -> None:
+    """Record receipt − stamp of each measured torque message; count every output."""
+    rclpy = _init_rclpy()
+    import numpy as np
+    from rclpy.qos import QoSProfile
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+    node = rclpy.create_node('bench_subscriber')
+    qos = QoSProfile(depth=10000)
+    latencies: list[int] = []
+    counts = dict.fromkeys(OUTPUTS, 0)
+
+    header = struct.Struct('<iIIc')  # CDR: stamp sec, nanosec, frame_id length, first char
+
+    def on_torque(data):
+        now = time.time_ns()
+        counts[OUTPUTS[0]] += 1
+        sec, nanosec, _, frame = header.unpack_from(data, 4)
+        if frame == b'm':
+            latencies.append(now - sec * 1_000_000_000 - nanosec)
+
+    def counter(topic):
+        def count(message):
+            counts[topic] += 1
+        return count
+    # Raw (serialised) messages: the subscriber must not be the bottleneck.
+    subscriptions = [node.create_subscription(JointState, OUTPUTS[0], on_torque, qos, raw=True)]
+    subscriptions += [node.create_subscription(JointState, t, counter(t), qos, raw=True)
+                      for t in OUTPUTS[1:4]]
+    subscriptions.append(node.create_subscription(Float64MultiArray, OUTPUTS[4],
+                                                  counter(OUTPUTS[4]), qos, raw=True))
+    executor = _executor('events')
+    executor.add_node(node)
+    deadline = time.monotonic() + 30.0
+    while not all(s.get_publisher_count() >= 1 for s in subscriptions):
+        if time.monotonic() > deadline:
+            raise SystemExit('bench subscriber: the node did not publish')
+        executor.spin_once(timeout_sec=0.01)
+    print('ready', flush=True)
+    _spin(rclpy, executor)
+    np.save(out, np.array(latencies, dtype=np.int64))
+    Path(out).with_suffix('.json').write_text(json.dumps(counts))
+
+
+def _cpu_seconds(pid: int) -> float:
+    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def _child(args: list[str], **kwargs) -> subprocess.Popen:
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    env['PYTHONPATH'] = str(REPO) + os.pathsep + env.get('PYTHONPATH', '')
+    return subprocess.Popen([sys.executable, *args], env=env, **kwargs)
+
+
+def measure(kind: str, rate: float, duration: float, workdir: Path) -> dict:
+    """One run: node ``kind`` (node-events, node-single, bare-default, bare-events)."""
+    if kind.startswith('node'):
+        executor = 'events' if kind == 'node-events' else 'single_threaded'
+        server = _child(['-m', 'prr_dynamics_ros.node', '--ros-args', '-r', f'__node:={NODE}',
+                         '-r', f'joint_states:={INPUT}', '-p', f'executor:={executor}',
+                         '--log-level', 'warn'])
+    else:
+        server = _child([__file__, '--role', 'bare', '--executor', kind.split('-')[1]])
+    out = workdir / f'{kind}_{rate:g}.npy'
+    subscriber = _child([__file__, '--role', 'subscriber', '--out', str(out)],
+                        stdout=subprocess.PIPE, text=True)
+    try:
+        if subscriber.stdout.readline().strip() != 'ready':
+            raise RuntimeError('subscriber failed to start')
+        cpu_before, wall_before = _cpu_seconds(server.pid), time.monotonic()
+        publisher = _child([__file__, '--role', 'publisher', '--rate', str(rate),
+                            '--duration', str(duration)], stdout=subprocess.PIPE, text=True)
+        result = json.loads(publisher.communicate(timeout=duration + 120)[0])
+        cpu = (_cpu_seconds(server.pid) - cpu_before) / (time.monotonic() - wall_before)
+        time.sleep(1.0)  # let the last outputs arrive
+        subscriber.send_signal(signal.SIGINT)
+        subscriber.wait(timeout=30)
+    finally:
+        for process in (server, subscriber):
+            if process.poll() is None:
+                process.send_signal(signal.SIGINT)
+                try:
+                    process.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    process.kill()
+    import numpy as np
+    latencies = np.load(out) * 1e-6
+    counts = json.loads(out.with_suffix('.json').read_text())
+    received = latencies.size
+    # The node publishes nothing for the first 2 inputs (estimator warm-up).
+    expected = result['total'] - (2 if kind.startswith('node') else 0)
+    return {'kind': kind, 'rate': rate, 'duration': duration,
+            'achieved_rate': result['achieved_rate'], 'published': result['published'],
+            'lost': result['published'] - received,
+            'lost_any_topic': max(expected - c for c in counts.values()),
+            'p50': float(np.percentile(latencies, 50)) if received else math.nan,
+            'p99': float(np.percentile(latencies, 99)) if received else math.nan,
+            'max': float(latencies.max()) if received else math.nan, 'cpu': cpu}
+
+
+def _line(r: dict) -> str:
+    return (f"{r['kind']:<13} {r['rate']:>6g} Hz {r['duration']:>5g} s "
+            f"(sent at {r['achieved_rate']:7.1f} Hz)  lost {r['lost']:>6} "
+            f"(any topic {r['lost_any_topic']:>6})  latency p50 {r['p50']:7.3f} ms  "
+            f"p99 {r['p99']:8.3f} ms  max {r['max']:9.3f} ms  node CPU {100 * r['cpu']:5.1f} %")
+
+
+def _load() -> str:
+    return ' '.join(Path('/proc/loadavg').read_text().split()[:3])
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark (or one of its roles) and print the figures."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[1])
+    parser.add_argument('--duration', type=float, default=60.0,
+                        help='measured seconds at 1 kHz (default 60)')
+    parser.add_argument('--sweep-duration', type=float, default=10.0,
+                        help='measured seconds per rate of the sweep (default 10)')
+    parser.add_argument('--rates', type=float, nargs='*', default=[2000, 3000, 4000, 5000],
+                        help='rates of the zero-loss sweep [Hz]')
+    parser.add_argument('--kinds', nargs='*',
+                        default=['bare-default', 'bare-events', 'node-events', 'node-single'])
+    parser.add_argument('--role', choices=['bare', 'publisher', 'subscriber'],
+                        help=argparse.SUPPRESS)
+    parser.add_argument('--executor', default='default', help=argparse.SUPPRESS)
+    parser.add_argument('--rate', type=float, default=1000.0, help=argparse.SUPPRESS)
+    parser.add_argument('--out', help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.role == 'bare':
+        role_bare(args.executor)
+        return 0
+    if args.role == 'publisher':
+        role_publisher(args.rate, args.duration)
+        return 0
+    if args.role == 'subscriber':
+        role_subscriber(args.out)
+        return 0
+    import tempfile
+    print(f'{os.cpu_count()} CPUs, load average before: {_load()}', flush=True)
+    results = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        print(f'-- 1 kHz for {args.duration:g} s', flush=True)
+        for kind in args.kinds:
+            results[kind, 1000.0] = measure(kind, 1000.0, args.duration, Path(tmp))
+            print(_line(results[kind, 1000.0]), flush=True)
+        print(f'-- rate sweep, {args.sweep_duration:g} s each (stops at the first loss)',
+              flush=True)
+        best = {}
+        for kind in args.kinds:
+            best[kind] = 1000.0 if results[kind, 1000.0]['lost_any_topic'] == 0 else 0.0
+            for rate in args.rates:
+                result = measure(kind, rate, args.sweep_duration, Path(tmp))
+                results[kind, rate] = result
+                print(_line(result), flush=True)
+                if result['lost_any_topic'] or result['achieved_rate'] < 0.95 * rate:
+                    break
+                best[kind] = rate
+    print(f'load average after: {_load()}')
+    print('-- highest zero-loss rate measured: '
+          + ', '.join(f'{kind} {rate:g} Hz' for kind, rate in best.items()))
+    for node in ('node-events', 'node-single'):
+        for bare in ('bare-default', 'bare-events'):
+            if node in args.kinds and bare in args.kinds:
+                n, b = results[node, 1000.0], results[bare, 1000.0]
+                print(f'{node} / {bare} at 1 kHz: p50 {n["p50"] / b["p50"]:.2f}x, '
+                      f'p99 {n["p99"] / b["p99"]:.2f}x, CPU {n["cpu"] / b["cpu"]:.2f}x')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
