@@ -114,6 +114,8 @@ def role_publisher(rate: float, duration: float) -> None:
         publisher.publish(message)
         measured += k >= warm
     elapsed = time.perf_counter() - start
+    from rclpy.duration import Duration
+    publisher.wait_for_all_acked(Duration(seconds=10))  # do not drop the last ones at exit
     print(json.dumps({'published': measured, 'total': total, 'achieved_rate': total / elapsed}),
           flush=True)
     node.destroy_node()

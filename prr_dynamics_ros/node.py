@@ -31,7 +31,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from . import live, model as robot, topics
-from .messages import OutputMessages
+from .messages import DecodedJointState, JointStateDecoder, OutputEncoder
 from .recording import STORAGES, BagRecorder, RecordingError
 
 #: Node settings and their defaults (the robot parameters come from the config).
@@ -122,6 +122,7 @@ class InverseDynamicsNode(Node):
         self.pipeline: live.LivePipeline | None = None
         self._last_warning: dict[str, float] = {}
         self._restarts = 0
+        self.malformed = 0
         self.started = False
 
     def parameter_values(self) -> dict[str, Any]:
@@ -140,25 +141,28 @@ class InverseDynamicsNode(Node):
         self.pipeline = live.LivePipeline(model, settings['max_gap'],
                                           settings['acceleration_cutoff'])
         terms = [t for t in topics.TERMS if t != 'friction' or _has_friction(model)]
-        self.outputs = OutputMessages(model.joint_names, terms)
+        self.encoder = OutputEncoder(model.joint_names, terms)
+        self.decoder = JointStateDecoder()
         depth = settings['output_qos_depth']
-        self._publications = [
-            (self.create_publisher(JointState, f'~/{term}', QoSProfile(depth=depth)),
-             self.outputs.joint_states[term]) for term in terms]
-        self._publications.append(
-            (self.create_publisher(Float64MultiArray, f'~/{topics.MASS_MATRIX}',
-                                   QoSProfile(depth=depth)), self.outputs.mass_matrix))
+        self._output_publishers = [
+            self.create_publisher(JointState, f'~/{term}', QoSProfile(depth=depth))
+            for term in terms]
+        self._output_publishers.append(self.create_publisher(
+            Float64MultiArray, f'~/{topics.MASS_MATRIX}', QoSProfile(depth=depth)))
+        self._output_types = [topics.JOINT_STATE_TYPE] * len(terms) + [topics.MASS_MATRIX_TYPE]
         if settings['record_bag']:
             self._start_recording(settings['record_bag'], settings['record_storage'])
         self.add_on_set_parameters_callback(self._refuse_changes)
         # Last, so that no input waits in the queue while the rest is set up.
+        # Raw: the messages arrive as CDR bytes, decoded here (JointStateDecoder) and
+        # recorded as they came.
         self.subscription = self.create_subscription(
             JointState, topics.JOINT_STATES, self._on_joint_state,
-            QoSProfile(depth=settings['input_qos_depth']))
+            QoSProfile(depth=settings['input_qos_depth']), raw=True)
         self.get_logger().info(
             f'inverse dynamics of {model.dof} joints {model.joint_names}: '
             f'{self.subscription.topic_name} -> '
-            f'{", ".join(p.topic_name for p, _ in self._publications)}'
+            f'{", ".join(p.topic_name for p in self._output_publishers)}'
             + (f'; recording to {self.recorder.path}' if self.recorder else ''))
         self.started = True
 
@@ -171,11 +175,9 @@ class InverseDynamicsNode(Node):
             self.resolve_topic_name(topics.JOINT_STATES), topics.JOINT_STATE_TYPE,
             self.settings['input_qos_depth'])
         self._recordings = [
-            (self.recorder.add_topic(publisher.topic_name,
-                                     topics.MASS_MATRIX_TYPE if message is self.outputs.mass_matrix
-                                     else topics.JOINT_STATE_TYPE,
-                                     self.settings['output_qos_depth']), message)
-            for publisher, message in self._publications]
+            self.recorder.add_topic(publisher.topic_name, msgtype,
+                                    self.settings['output_qos_depth'])
+            for publisher, msgtype in zip(self._output_publishers, self._output_types)]
 
     def _refuse_changes(self, parameters: list[rclpy.parameter.Parameter]) -> SetParametersResult:
         for parameter in parameters:
@@ -185,22 +187,28 @@ class InverseDynamicsNode(Node):
                     reason=f'{parameter.name} is read at start: restart the node to change it')
         return SetParametersResult(successful=True)
 
-    def _on_joint_state(self, message: JointState) -> None:
+    def _on_joint_state(self, data: bytes) -> None:
         recorder = self.recorder
         if recorder is not None:
             received = self.get_clock().now().nanoseconds
-            recorder.write(self._input_connection, message, received)
-        stamp = message.header.stamp
-        result = self.pipeline.process(stamp.sec * 1_000_000_000 + stamp.nanosec,
+            recorder.write_serialized(self._input_connection, data, received)
+        try:
+            message = self.decoder.decode(data)
+        except ValueError as error:
+            self.malformed += 1
+            self._throttled('malformed', f'dropped a joint_states message: {error}; '
+                                         f'{self.malformed} dropped for this reason')
+            return
+        result = self.pipeline.process(message.sec * 1_000_000_000 + message.nanosec,
                                        message.name, message.position, message.velocity)
         if result.__class__ is live.LiveSample:
-            self.outputs.fill(message.header, result.q, result.qd, result.terms,
-                              result.mass_matrix)
-            for publisher, output in self._publications:
+            outputs = self.encoder.encode(message.sec, message.nanosec, message.frame_id,
+                                          result.q, result.qd, result.terms, result.mass_matrix)
+            for publisher, output in zip(self._output_publishers, outputs):
                 publisher.publish(output)
             if recorder is not None:
-                for connection, output in self._recordings:
-                    recorder.write(connection, output, received)
+                for connection, output in zip(self._recordings, outputs):
+                    recorder.write_serialized(connection, output, received)
         elif result is not None:
             self._warn(result, message)
         if self.pipeline.restarts != self._restarts:
@@ -210,7 +218,7 @@ class InverseDynamicsNode(Node):
                             f'between measured and estimated velocities); '
                             f'{self._restarts} restarts so far', warning=False)
 
-    def _warn(self, reason: str, message: JointState) -> None:
+    def _warn(self, reason: str, message: DecodedJointState) -> None:
         detail = ''
         if reason == live.MISSING_JOINT:
             detail = f': {", ".join(self.pipeline.missing_joints(message.name))}'
@@ -218,8 +226,7 @@ class InverseDynamicsNode(Node):
             detail = (f': {len(message.name)} names, {len(message.position)} positions, '
                       f'{len(message.velocity)} velocities')
         elif reason == live.NON_INCREASING_STAMP:
-            stamp = message.header.stamp
-            detail = f': {stamp.sec}.{stamp.nanosec:09d} s'
+            detail = f': {message.sec}.{message.nanosec:09d} s'
         self._throttled(reason, f'dropped a joint_states message ({reason}{detail}); '
                                 f'{self.pipeline.dropped[reason]} dropped for this reason')
 
@@ -240,6 +247,8 @@ class InverseDynamicsNode(Node):
             summary.append(f'closed bag {self.recorder.path}: {self.recorder.counts}')
         if self.started:
             dropped = {k: v for k, v in self.pipeline.dropped.items() if v}
+            if self.malformed:
+                dropped['malformed'] = self.malformed
             summary.append(
                 f'{self.pipeline.processed} samples published, {self.pipeline.warming} '
                 f'warming up, dropped: {dropped or "none"}, restarts: {self.pipeline.restarts}')

@@ -21,6 +21,7 @@ from typing import Any, Sequence
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
@@ -137,6 +138,8 @@ def main(args: Sequence[str] | None = None) -> int:
             return EXIT_INVALID
         spin(node, make_executor(node.executor_name), until=lambda: node.done)
         count = node.count
+        if rclpy.ok():  # delivered before exit: the last messages are not lost
+            node.publisher.wait_for_all_acked(Duration(seconds=5))
     finally:
         if node is not None:
             node.destroy_node()
