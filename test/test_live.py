@@ -1,0 +1,216 @@
+"""The node's ROS-free pieces: float estimator, per-sample pipeline, CDR codecs, recorder."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from rclpy.serialization import deserialize_message, serialize_message
+from rosbags.rosbag2 import Reader
+from rosbags.typesys import Stores, get_typestore
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from prr_dynamics_ros import live
+from prr_dynamics_ros.estimation import BackwardDifference
+from prr_dynamics_ros.messages import (JointStateDecoder, OutputEncoder, joint_arrays,
+                                       mass_matrix_from_message, mass_matrix_message)
+from prr_dynamics_ros.model import load_robot
+from prr_dynamics_ros.recording import BagRecorder, RecordingError
+
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+NAMES = ['joint1', 'joint2', 'joint3']
+
+
+def uneven_stamps(count: int, seed: int = 1) -> list[int]:
+    steps = np.random.default_rng(seed).integers(500_000, 1_500_000, count)
+    return (1_700_000_000_000_000_000 + np.cumsum(steps)).tolist()
+
+
+def test_backward_difference_exact_on_quadratics_with_uneven_steps():
+    estimator = live.FloatBackwardDifference()
+    stamps = uneven_stamps(20)
+    t0 = stamps[0]
+    a, b, c = np.array([1.0, -2.0, 0.5]), np.array([3.0, 0.1, -4.0]), np.array([-7.0, 2.0, 9.0])
+    for i, stamp in enumerate(stamps):
+        t = (stamp - t0) * 1e-9
+        result = estimator.update(stamp, (a + b * t + c * t * t).tolist())
+        if i < 2:
+            assert result is None
+        else:
+            assert np.allclose(result, b + 2 * c * t, rtol=0, atol=1e-6)
+    estimator.reset()
+    assert estimator.update(stamps[-1] + 1000, [0.0, 0.0, 0.0]) is None
+
+
+def test_float_estimator_matches_numpy_estimator_with_filter():
+    stamps = uneven_stamps(200, seed=2)
+    signal = np.random.default_rng(3).normal(size=(200, 4))
+    fast = live.FloatBackwardDifference(cutoff=30.0)
+    reference = BackwardDifference(cutoff=30.0)
+    for stamp, x in zip(stamps, signal):
+        got = fast.update(stamp, x.tolist())
+        want = reference.update((stamp - stamps[0]) * 1e-9, x)  # float seconds, so relative
+        assert (got is None) == (want is None)
+        if got is not None:
+            assert np.allclose(got, want, rtol=1e-9, atol=1e-9 * np.abs(want).max())
+
+
+def test_pipeline_warm_up_drops_and_restarts():
+    model = load_robot()
+    pipeline = live.LivePipeline(model, max_gap=0.01)
+    step = 1_000_000
+    q, qd = (0.1, 0.2, 0.3), (1.0, 2.0, 3.0)
+    results = [pipeline.process(k * step, NAMES, q, qd) for k in range(1, 4)]
+    assert results[:2] == [None, None] and isinstance(results[2], live.LiveSample)
+    assert pipeline.process(4 * step, ['joint1', 'joint2'], q[:2], qd[:2]) == live.MISSING_JOINT
+    assert pipeline.process(4 * step, NAMES, q[:2], qd) == live.MISMATCHED_LENGTHS
+    assert pipeline.process(4 * step, NAMES, q, qd[:1]) == live.MISMATCHED_LENGTHS
+    assert pipeline.process(4 * step, NAMES, (0.1, math.nan, 0.3), qd) == live.NOT_FINITE
+    assert pipeline.process(4 * step, NAMES, q, (1.0, math.inf, 3.0)) == live.NOT_FINITE
+    assert pipeline.process(3 * step, NAMES, q, qd) == live.NON_INCREASING_STAMP
+    assert pipeline.process(2 * step, NAMES, q, qd) == live.NON_INCREASING_STAMP
+    assert pipeline.process(4 * step, ['joint1', 'joint1', 'joint3'], q, qd) == \
+        live.DUPLICATE_JOINT
+    assert pipeline.process(4 * step, NAMES, q, (0.0, 1e200, 0.0)) == live.NOT_FINITE_RESULT
+    assert pipeline.dropped == {live.MISSING_JOINT: 1, live.DUPLICATE_JOINT: 1,
+                                live.MISMATCHED_LENGTHS: 2, live.NOT_FINITE: 2,
+                                live.NON_INCREASING_STAMP: 2, live.NOT_FINITE_RESULT: 1}
+    # a gap longer than max_gap restarts: 2 more warm-up samples
+    assert isinstance(pipeline.process(5 * step, NAMES, q, qd), live.LiveSample)
+    stamps = [100 * step, 101 * step, 102 * step]
+    assert [pipeline.process(s, NAMES, q, qd) is None for s in stamps] == [True, True, False]
+    assert pipeline.restarts == 1
+    # without velocities: 4 warm-up samples (q̇ from q, then q̈ from q̇); a switch restarts
+    outputs = [pipeline.process((103 + k) * step, NAMES, q, ()) for k in range(5)]
+    assert [o is None for o in outputs] == [True, True, True, True, False]
+    assert pipeline.restarts == 2 and pipeline.warming == 2 + 2 + 4
+
+
+def test_pipeline_permuted_and_extra_joints_leave_inputs_untouched():
+    model = load_robot()
+    pipeline = live.LivePipeline(model)
+    names = ['extra', 'joint3', 'joint1', 'joint2']
+    position, velocity = [math.nan, 0.3, 0.1, 0.2], [math.inf, 3.0, 1.0, 2.0]
+    copies = (list(names), list(position), list(velocity))
+    for k in range(3):
+        result = pipeline.process((k + 1) * 1_000_000, names, position, velocity)
+    assert (names, position, velocity) == copies  # same objects: NaN compares equal
+    assert result.q == [0.1, 0.2, 0.3] and result.qd == [1.0, 2.0, 3.0]
+    exact = model.inverse_dynamics(result.q, result.qd, result.qdd)
+    assert np.allclose(result.terms['torque'], exact.torque, rtol=0, atol=1e-12)
+    assert np.allclose(result.mass_matrix, exact.mass_matrix.ravel(), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize('n', [1, 3, 7])
+@pytest.mark.parametrize('frame_id', ['', 'a', 'ab', 'abc', 'base', 'world_01'])
+def test_output_encoder_bytes_equal_rosbags_serialiser(n, frame_id):
+    names = [f'j{i}' + 'x' * i for i in range(n)]
+    encoder = OutputEncoder(names, ['torque', 'gravity'])
+    rng = np.random.default_rng(n)
+    q, qd, torque, gravity = (rng.normal(size=n).tolist() for _ in range(4))
+    mass = rng.normal(size=n * n).tolist()
+    encoded = encoder.encode(-3, 999_999_999, frame_id, q, qd,
+                             {'torque': torque, 'gravity': gravity}, mass)
+    Header = TYPESTORE.types['std_msgs/msg/Header']
+    Time = TYPESTORE.types['builtin_interfaces/msg/Time']
+    for data, effort in zip(encoded[:2], (torque, gravity)):
+        expected = TYPESTORE.types['sensor_msgs/msg/JointState'](
+            header=Header(stamp=Time(sec=-3, nanosec=999_999_999), frame_id=frame_id),
+            name=names, position=np.array(q), velocity=np.array(qd), effort=np.array(effort))
+        assert data == bytes(TYPESTORE.serialize_cdr(expected, 'sensor_msgs/msg/JointState'))
+        message = deserialize_message(data, JointState)
+        assert list(message.effort) == effort and message.header.frame_id == frame_id
+    matrix = deserialize_message(encoded[2], Float64MultiArray)
+    assert np.array_equal(mass_matrix_from_message(matrix), np.reshape(mass, (n, n)))
+    Float64MultiArray_ = TYPESTORE.types['std_msgs/msg/Float64MultiArray']
+    Layout = TYPESTORE.types['std_msgs/msg/MultiArrayLayout']
+    Dimension = TYPESTORE.types['std_msgs/msg/MultiArrayDimension']
+    expected = Float64MultiArray_(layout=Layout(dim=[Dimension('rows', n, n * n),
+                                                     Dimension('cols', n, n)], data_offset=0),
+                                  data=np.array(mass))
+    assert encoded[2] == bytes(TYPESTORE.serialize_cdr(expected,
+                                                       'std_msgs/msg/Float64MultiArray'))
+
+
+def test_joint_state_decoder_reads_rclpy_and_rosbags_bytes():
+    decoder = JointStateDecoder()
+    cases = [([], [], []), (['a'], [1.0], []), (['a'], [], [2.0, 3.0]),
+             (NAMES, [0.1, 0.2, 0.3], [1.0, 2.0, 3.0]),
+             ([f'joint_{i}' * i for i in range(1, 8)], list(range(7)), list(range(7, 14)))]
+    for frame_id in ('', 'xyz', 'base'):
+        for names, position, velocity in cases:
+            message = JointState(name=names, position=[float(x) for x in position],
+                                 velocity=[float(x) for x in velocity], effort=[5.0])
+            message.header.frame_id = frame_id
+            message.header.stamp.sec, message.header.stamp.nanosec = 17, 42
+            rosbags_message = TYPESTORE.deserialize_cdr(
+                serialize_message(message)[:4 + TYPESTORE.get_msgdef(
+                    'sensor_msgs/msg/JointState').getsize_cdr(0, message, TYPESTORE)],
+                'sensor_msgs/msg/JointState')
+            for data in (serialize_message(message),
+                         bytes(TYPESTORE.serialize_cdr(rosbags_message,
+                                                       'sensor_msgs/msg/JointState')),
+                         bytes(TYPESTORE.serialize_cdr(rosbags_message,
+                                                       'sensor_msgs/msg/JointState',
+                                                       little_endian=False))):
+                got = decoder.decode(data)
+                assert (got.sec, got.nanosec, got.frame_id, got.name) == (17, 42, frame_id,
+                                                                          names)
+                assert list(got.position) == position and list(got.velocity) == velocity
+    with pytest.raises(ValueError):
+        decoder.decode(b'\x00\x01\x00\x00\x01')
+
+
+def test_mass_matrix_message_layout_and_bad_layouts():
+    matrix = np.arange(49.0).reshape(7, 7)
+    message = mass_matrix_message(matrix)
+    assert [(d.label, d.size, d.stride) for d in message.layout.dim] == [('rows', 7, 49),
+                                                                         ('cols', 7, 7)]
+    assert np.array_equal(mass_matrix_from_message(message), matrix)
+    message.layout.dim[1].stride = 8
+    with pytest.raises(ValueError, match='inconsistent'):
+        mass_matrix_from_message(message)
+    with pytest.raises(ValueError, match='square'):
+        mass_matrix_message(np.zeros((2, 3)))
+
+
+def test_joint_arrays_by_name_and_errors():
+    message = JointState(name=['b', 'x', 'a'], position=[2.0, 9.0, 1.0], velocity=[])
+    q, qd = joint_arrays(message, ['a', 'b'])
+    assert q.tolist() == [1.0, 2.0] and qd is None
+    for bad, match in ((JointState(name=['a'], position=[1.0, 2.0]), 'mismatched'),
+                       (JointState(name=['a', 'a'], position=[1.0, 2.0]), 'duplicate'),
+                       (JointState(name=['a'], position=[1.0]), "missing joint 'b'"),
+                       (JointState(name=['a', 'b'], position=[1.0, math.nan]), 'NaN')):
+        with pytest.raises(ValueError, match=match):
+            joint_arrays(bad, ['a', 'b'])
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_recorder_writes_decodable_bags_and_refuses_existing(tmp_path, storage):
+    bag = tmp_path / 'bag'
+    messages = []
+    with BagRecorder(bag, storage) as recorder:
+        states = recorder.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
+        matrices = recorder.add_topic('/mass_matrix', 'std_msgs/msg/Float64MultiArray')
+        for k, names in enumerate([[], ['a'], ['ab', 'c'], NAMES, [f'j{i}' for i in range(7)]]):
+            message = JointState(name=names, position=[float(k)] * len(names))
+            message.header.frame_id = 'f' * k
+            recorder.write(states, message, 1000 + k)
+            messages.append(message)
+        recorder.write(matrices, mass_matrix_message(np.eye(3)), 2000)
+    with Reader(bag) as reader:
+        assert {c.topic: c.msgcount for c in reader.connections} == {'/joint_states': 5,
+                                                                     '/mass_matrix': 1}
+        decoded = [(TYPESTORE.deserialize_cdr(data, c.msgtype), t)
+                   for c, t, data in reader.messages()]
+    for (got, timestamp), (message, k) in zip(decoded, zip(messages, range(5))):
+        assert list(got.name) == list(message.name) and timestamp == 1000 + k
+        assert got.header.frame_id == message.header.frame_id
+    assert np.array_equal(np.reshape(decoded[-1][0].data, (3, 3)), np.eye(3))
+    with pytest.raises(RecordingError, match='exists'):
+        BagRecorder(bag, storage)
+    with pytest.raises(RecordingError, match='storage'):
+        BagRecorder(tmp_path / 'other', 'zip')
