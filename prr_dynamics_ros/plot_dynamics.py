@@ -21,7 +21,8 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from .bags import BagError, JointStateDecoder, check_topic, open_reader, read_chunks
-from .model import ConfigError, RobotModel
+from .cli import add_robot_arguments, robot_from_arguments
+from .model import ConfigError, load_robot, RobotModel
 from .topics import OUTPUT_NAMESPACE, output_topic
 
 PROG = 'plot_dynamics'
@@ -151,16 +152,15 @@ def plot_series(series: DynamicsSeries, joint: int | None = None,
 
 
 def plot_bag(bag: str | Path, output: str | Path | None = None, joint: int | None = None,
-             config: str | os.PathLike | None = None) -> Figure:
+             model: RobotModel | None = None) -> Figure:
     """
     Read ``bag``, draw its terms (see :func:`plot_series`) and save to ``output`` if given.
 
-    ``config`` is the robot params file giving each joint's unit (default
-    model when ``None``).  The format follows the suffix (.png, .pdf, .svg).
+    ``model`` gives each joint's type, hence its unit (default: the PRR of
+    config/prr.yaml).  The format follows the suffix (.png, .pdf, .svg).
     """
-    from .process_bag import load_model
     series = read_dynamics(bag)
-    model = load_model(config)
+    model = load_robot() if model is None else model
     figure = plot_series(series, joint, joint_units(model, series.joint_names),
                          f'Inverse dynamics of {Path(bag).name}: torque and its terms')
     if output is not None:
@@ -191,8 +191,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                              'beside BAG)')
     parser.add_argument('--joint', type=int, metavar='N',
                         help='plot only joint N (1 = first joint)')
-    parser.add_argument('--config', type=Path,
-                        help='robot params file, for the units (default: config/prr.yaml)')
+    add_robot_arguments(parser)
     args = parser.parse_args(argv)
     output = args.output or _default_output(args.bag)
     if output.suffix.lower() not in FORMATS:
@@ -208,7 +207,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     staged = Path(name)
     staged.chmod(0o666 & ~_umask())
     try:
-        plot_bag(args.bag, staged, args.joint, args.config)
+        plot_bag(args.bag, staged, args.joint, robot_from_arguments(args))
         os.replace(staged, output)
     except BagError as error:
         print(f'{PROG}: error: {error}', file=sys.stderr)

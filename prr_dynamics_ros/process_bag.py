@@ -32,8 +32,9 @@ import numpy as np
 
 from . import bags
 from .bags import BagError, DynamicsBagWriter, JointStateBag, JointStates
+from .cli import add_robot_arguments, robot_from_arguments
 from .estimation import central_difference
-from .model import ConfigError, RobotModel, load_robot
+from .model import ConfigError, RobotModel
 from .rnea import Dynamics
 from .topics import JOINT_STATES_BAG, OUTPUT_NAMESPACE
 
@@ -41,11 +42,6 @@ PROG = 'process_bag'
 #: Input messages read and processed per step; bounds memory whatever the bag.
 CHUNK = 16384
 PLOT_FORMATS = ('.png', '.pdf', '.svg')
-
-
-def load_model(config: str | os.PathLike | None = None) -> RobotModel:
-    """Load the robot model (the one place the offline tools build it; ``None`` = default)."""
-    return load_robot(config)
 
 
 def output_terms(model: RobotModel) -> list[str]:
@@ -344,9 +340,6 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('output', metavar='OUTPUT', type=Path, help='new rosbag2 bag')
     parser.add_argument('--topic', default=JOINT_STATES_BAG,
                         help=f'JointState topic (default: {JOINT_STATES_BAG})')
-    parser.add_argument('--config', type=Path,
-                        help='ROS 2 params file of the robot (default: the installed '
-                             'config/prr.yaml)')
     parser.add_argument('--storage', choices=sorted(bags.STORAGES), default='mcap',
                         help='storage of OUTPUT (default: mcap)')
     parser.add_argument('--csv', type=Path, metavar='FILE',
@@ -357,6 +350,7 @@ def _parser() -> argparse.ArgumentParser:
                         help='no progress bar and no summary line')
     parser.add_argument('--overwrite', action='store_true',
                         help='replace OUTPUT (and the --csv/--plot files) if they exist')
+    add_robot_arguments(parser)
     return parser
 
 
@@ -410,7 +404,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
     try:
-        model = load_model(args.config)
+        model = robot_from_arguments(args)
     except ConfigError as error:
         print(f'{PROG}: error: {error}', file=sys.stderr)
         return 2
@@ -434,7 +428,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             bar = None
         if args.plot is not None:
             from .plot_dynamics import plot_bag
-            plot_bag(output, staged.file(args.plot), config=args.config)
+            plot_bag(output, staged.file(args.plot), model=model)
         staged.commit()
     except BagError as error:
         print(f'{PROG}: error: {error}', file=sys.stderr)

@@ -5,7 +5,8 @@ from __future__ import annotations
 from bag_tools import JOINT_STATE, read_bag, run_tool, trajectory, trajectory_messages, write_bag
 import numpy as np
 from prr_dynamics_ros.plot_dynamics import envelope, main, plot_bag, read_dynamics
-from prr_dynamics_ros.process_bag import load_model, process
+from prr_dynamics_ros import load_robot
+from prr_dynamics_ros.process_bag import process
 import pytest
 
 LABELS = ['torque τ', 'gravity G(q)', 'Coriolis/centrifugal C(q, q̇)q̇', 'inertia B(q)q̈']
@@ -19,7 +20,7 @@ def bags(tmp_path_factory):
     root = tmp_path_factory.mktemp('plot')
     source = write_bag(root / 'in', 'mcap', {
         '/joint_states': (JOINT_STATE, trajectory_messages(trajectory(2.0)))})
-    process(source, root / 'out', load_model())
+    process(source, root / 'out', load_robot())
     return source, root / 'out'
 
 
@@ -60,8 +61,8 @@ def test_friction_is_drawn_when_recorded(tmp_path, bags):
     config = tmp_path / 'friction.yaml'
     config.write_text((REPO / 'config' / 'prr.yaml').read_text().replace(
         'viscous: [0.0, 0.0, 0.0]', 'viscous: [1.0, 1.0, 1.0]'))
-    process(bags[0], tmp_path / 'out', load_model(config))
-    figure = plot_bag(tmp_path / 'out', config=config)
+    process(bags[0], tmp_path / 'out', load_robot(config))
+    figure = plot_bag(tmp_path / 'out', model=load_robot(config))
     assert [line.get_label() for line in figure.axes[0].get_lines()] == [*LABELS, 'friction']
 
 

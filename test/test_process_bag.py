@@ -19,7 +19,7 @@ import numpy as np
 from prr_dynamics_ros import bags
 from prr_dynamics_ros.estimation import central_difference
 from prr_dynamics_ros.model import load_robot
-from prr_dynamics_ros.process_bag import ChunkedDerivatives, load_model, process
+from prr_dynamics_ros.process_bag import ChunkedDerivatives, process
 import pytest
 
 TERMS = ('torque', 'inertia', 'coriolis', 'gravity')
@@ -217,7 +217,7 @@ def test_chunked_run_equals_one_pass(tmp_path, samples, velocity):
     if not velocity:
         source = write_bag(tmp_path / 'in2', 'mcap', {
             '/joint_states': (JOINT_STATE, trajectory_messages(samples, velocity=False))})
-    model = load_model()
+    model = load_robot()
     small = process(source, tmp_path / 'small', model, chunk=7)
     large = process(source, tmp_path / 'large', model, chunk=10**6)
     assert small.samples == large.samples and small.dropped == large.dropped

@@ -1,0 +1,41 @@
+"""Command-line options shared by the offline tools: which robot to compute."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from .model import ConfigError, load_robot, RobotModel
+
+
+def add_robot_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--config`` (the PRR) or ``--urdf`` (any serial robot) and the URDF options."""
+    group = parser.add_argument_group('robot (default: the PRR of the installed config/prr.yaml)')
+    source = group.add_mutually_exclusive_group()
+    source.add_argument('--config', type=Path, metavar='FILE',
+                        help='PRR params file, the same as the node takes')
+    source.add_argument('--urdf', type=Path, metavar='FILE',
+                        help='any serial robot from a URDF file (replaces the PRR)')
+    group.add_argument('--root-link', metavar='LINK', help='URDF chain start (default: root)')
+    group.add_argument('--tip-link', metavar='LINK',
+                       help='URDF chain end (default: the end of the only moving branch)')
+    group.add_argument('--fixed-joints', nargs='+', default=[], metavar='JOINT',
+                       help='URDF joints to lock at 0 (e.g. gripper fingers)')
+    group.add_argument('--gravity', type=float, nargs=3, metavar=('GX', 'GY', 'GZ'),
+                       help='gravity in the URDF root frame, m/s² (default: 0 0 -9.81)')
+
+
+def robot_from_arguments(args: argparse.Namespace) -> RobotModel:
+    """Build the robot the options of :func:`add_robot_arguments` name; ConfigError if bad."""
+    urdf_only = {'--root-link': args.root_link, '--tip-link': args.tip_link,
+                 '--fixed-joints': args.fixed_joints, '--gravity': args.gravity}
+    if args.urdf is None:
+        given = [name for name, value in urdf_only.items() if value]
+        if given:
+            raise ConfigError(f'{given[0]} applies to --urdf robots only (the PRR takes its '
+                              'gravity and geometry from --config)')
+        return load_robot(args.config)
+    from .urdf import DEFAULT_GRAVITY, load_urdf
+    return load_urdf(args.urdf, root_link=args.root_link, tip_link=args.tip_link,
+                     gravity=DEFAULT_GRAVITY if args.gravity is None else args.gravity,
+                     fixed_joints=args.fixed_joints)
