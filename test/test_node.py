@@ -353,3 +353,9 @@ def test_trajectory_publisher_exact_velocities_and_duration(
     assert np.allclose(position, q, rtol=0, atol=1e-12)
     assert np.allclose(velocity, qd, rtol=0, atol=1e-12)
     assert np.allclose(velocity, central_difference(t, position), rtol=0, atol=2e-3)
+
+
+def test_trajectory_publisher_invalid_parameter(colcon_install):
+    result = run(colcon_install, 'trajectory_publisher', ['--ros-args', '-p', 'rate:=0.0'])
+    output = result.stdout + result.stderr
+    assert result.returncode == 2 and 'rate' in output and 'Traceback' not in output, output
