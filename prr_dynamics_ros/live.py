@@ -3,8 +3,9 @@ The live node's per-sample pipeline, free of ROS: check, estimate, compute.
 
 One joint-state sample (stamp, joint names, positions, velocities) goes in;
 out comes either the inverse dynamics at that sample or the reason the sample
-was not used.  Everything works on Python floats: on 3-7 joints that is
-several times faster than numpy, and the node handles one sample per message.
+was not used.  The checks and the estimators work on Python floats: on 3-7
+joints that is several times faster than numpy, and the node handles one
+sample per message.
 
 Accelerations are the causal three-point backward difference of the
 velocities over the stamps (O(dt²) on non-uniform times), optionally low-pass

@@ -205,9 +205,10 @@ class OutputEncoder:
     ``Publisher.publish`` takes serialised bytes as they are; building them
     here with :mod:`struct` (everything but the header, the values and the
     efforts is computed once) costs a fraction of filling and converting
-    rclpy messages.  The bytes are exactly what rclpy would serialise, with
-    zero padding; the tests check them against rclpy's and rosbags'
-    deserialisers and rosbags' serialiser.
+    rclpy messages.  The bytes are the plain little-endian CDR rclpy sends,
+    with zero padding (rclpy leaves padding uninitialised); the tests check
+    them byte for byte against rosbags' serialiser and decode them with
+    rclpy.
     """
 
     def __init__(self, joint_names: Sequence[str], terms: Sequence[str]) -> None:

@@ -6,6 +6,8 @@ exactly what ``ros2 bag record`` stores); each topic's connection carries the
 message definition and type hash of the ROS 2 Jazzy type store, so ``ros2 bag
 info``/``ros2 bag play`` and the ``mcap`` tools can open the bag.  Storage is
 mcap (the Jazzy default) or sqlite3.  An existing path is never overwritten.
+Already serialised messages (the node's raw input and encoded outputs) go in
+as they are (:meth:`BagRecorder.write_serialized`).
 """
 
 from __future__ import annotations
