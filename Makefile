@@ -11,7 +11,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export PYTHONPATH := $(CURDIR)$(if $(PYTHONPATH),:$(PYTHONPATH))
 export MPLBACKEND := Agg
 
-.PHONY: demo test benchmark clean
+.PHONY: demo test benchmark bench-core bench-urdf bench-process-bag bench-node clean
 
 $(STAMP): requirements.txt requirements-test.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -24,8 +24,21 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q
 
-benchmark: $(STAMP)
+# Benchmarks are run by hand; each prints its figures and the ratio to a
+# baseline measured in the same run. `make benchmark` runs all (~12 min).
+benchmark: bench-core bench-urdf bench-process-bag bench-node
+
+bench-core: $(STAMP)
 	$(PY) benchmarks/bench_core.py
+
+bench-urdf: $(STAMP)
+	$(PY) benchmarks/bench_urdf.py
+
+bench-process-bag: $(STAMP)
+	$(PY) benchmarks/bench_process_bag.py
+
+bench-node: $(STAMP)
+	$(PY) benchmarks/bench_node.py
 
 clean:
 	rm -rf $(VENV) build install log output .pytest_cache

@@ -1,11 +1,17 @@
 """
-``make demo``: the live pipeline end to end on this machine.
+``make demo``: the package's main job end to end on this machine.
 
-Starts ``inverse_dynamics_node`` recording to a bag, runs
-``trajectory_publisher`` for one period of the report trajectory (2π s at
-1 kHz), stops the node with SIGINT (the bag is closed properly), and prints
-where the bag is with a summary: messages per topic, peak |torque| per joint.
-Every ROS process runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``.
+1. Prints τ and its terms per joint at a few instants of the report's test
+   trajectory (``dynamics_table``).
+2. The live pipeline: starts ``inverse_dynamics_node`` recording to a bag,
+   runs ``trajectory_publisher`` for one period (2π s at 1 kHz), stops the
+   node with SIGINT (the bag is closed properly), and prints where the bag
+   is with a summary: messages per topic, peak |torque| per joint.
+3. The report's pictures: ``plot_dynamics`` on the recorded bag.
+
+Every ROS process runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, on
+its own ``ROS_DOMAIN_ID`` unless one is set, so the demo's ``joint_states``
+never reach another ROS system.
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ UNITS = {'prismatic': 'N', 'revolute': 'N·m'}
 def ros_environment() -> dict[str, str]:
     """Environment for the ROS processes: discovery on loopback, this package importable."""
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    env.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
     path = env.get('PYTHONPATH')
     env['PYTHONPATH'] = str(REPO) + (os.pathsep + path if path else '')
     return env
@@ -91,12 +98,22 @@ def summarize_bag(bag: Path) -> str:
 
 
 def main() -> int:
-    """Run the live demo into ``output/demo_<timestamp>/`` and print the summary."""
+    """Run the demo into ``output/demo_<timestamp>/``: table, live bag, figure."""
+    from .dynamics_table import main as table
+    from .plot_dynamics import plot_bag
+
     output_dir = REPO / 'output' / time.strftime('demo_%Y%m%d_%H%M%S')
-    print(f'Live pipeline: inverse_dynamics_node recording, trajectory_publisher for one '
-          f'period ({PERIOD:.3f} s at 1 kHz), then SIGINT', flush=True)
+    print('== 1. Inverse dynamics along the report trajectory', flush=True)
+    table([])
+    print(f'\n== 2. Live pipeline: inverse_dynamics_node recording, trajectory_publisher for '
+          f'one period ({PERIOD:.3f} s at 1 kHz), then SIGINT', flush=True)
     bag = run_live_demo(output_dir)
     print(summarize_bag(bag))
+    figure = output_dir / 'dynamics.png'
+    plot_bag(bag, figure)
+    print(f'\n== 3. The report\'s graphs (torque, gravity, Coriolis/centrifugal and inertia '
+          f'terms per joint): {figure}')
+    print(f'\nEverything is in {output_dir}')
     return 0
 
 
