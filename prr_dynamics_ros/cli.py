@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .model import ConfigError, load_robot, RobotModel
+from .model import ConfigError, load_robot, read_parameters, RobotModel
 
 
 def add_robot_arguments(parser: argparse.ArgumentParser) -> None:
@@ -13,9 +13,11 @@ def add_robot_arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group('robot (default: the PRR of the installed config/prr.yaml)')
     source = group.add_mutually_exclusive_group()
     source.add_argument('--config', type=Path, metavar='FILE',
-                        help='PRR params file, the same as the node takes')
-    source.add_argument('--urdf', type=Path, metavar='FILE',
-                        help='any serial robot from a URDF file (replaces the PRR)')
+                        help='params file, the same as the node takes (the PRR, or a URDF '
+                             'robot when it sets robot_description or urdf_file)')
+    source.add_argument('--urdf', metavar='FILE',
+                        help='any serial robot from a URDF file or package:// URI '
+                             '(replaces the PRR)')
     group.add_argument('--root-link', metavar='LINK', help='URDF chain start (default: root)')
     group.add_argument('--tip-link', metavar='LINK',
                        help='URDF chain end (default: the end of the only moving branch)')
@@ -34,7 +36,10 @@ def robot_from_arguments(args: argparse.Namespace) -> RobotModel:
         if given:
             raise ConfigError(f'{given[0]} applies to --urdf robots only (the PRR takes its '
                               'gravity and geometry from --config)')
-        return load_robot(args.config)
+        if args.config is None:
+            return load_robot()
+        from .robot_source import from_parameters
+        return from_parameters(read_parameters(args.config)).model
     from .urdf import DEFAULT_GRAVITY, load_urdf
     return load_urdf(args.urdf, root_link=args.root_link, tip_link=args.tip_link,
                      gravity=DEFAULT_GRAVITY if args.gravity is None else args.gravity,

@@ -38,7 +38,8 @@ ROBOT_PARAMETERS = (
 NODE_PARAMETERS: set[str] = {
     'use_sim_time', 'start_type_description_service', 'input_qos_depth', 'output_qos_depth',
     'max_gap', 'acceleration_cutoff', 'record_bag', 'record_storage', 'warn_throttle_period',
-    'executor'}
+    'executor', 'robot_description', 'urdf_file', 'root_link', 'tip_link', 'fixed_joints',
+    'urdf_gravity'}
 
 
 class ConfigError(ValueError):

@@ -10,7 +10,10 @@ the input's header, ``~/torque``, ``~/inertia``, ``~/coriolis``,
 With ``record_bag`` set it also writes its input and outputs to a bag.
 
 Parameters: every robot parameter of ``config/prr.yaml`` (defaults from the
-installed copy) and the node settings in :data:`NODE_SETTINGS`.
+installed copy), the node settings in :data:`NODE_SETTINGS`, and the URDF
+parameters of :data:`robot_source.URDF_PARAMETERS`: with ``robot_description``
+or ``urdf_file`` set, the robot comes from that URDF instead of the PRR
+parameters (:mod:`.robot_source`).
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from . import live, model as robot, topics
+from . import live, model as robot, robot_source, topics
 from .messages import DecodedJointState, JointStateDecoder, OutputEncoder
 from .recording import STORAGES, BagRecorder, RecordingError
 
@@ -110,12 +113,15 @@ class InverseDynamicsNode(Node):
     """
 
     def __init__(self, node_name: str = robot.NODE_NAME, **kwargs: Any) -> None:
-        super().__init__(node_name, automatically_declare_parameters_from_overrides=True,
-                         **kwargs)
+        # Parameters are declared here, not from the overrides: rclpy cannot declare an
+        # override without a type (an empty list, as in "fixed_joints: []").
+        super().__init__(node_name, **kwargs)
         defaults = robot.read_parameters(robot.default_config_path())
         defaults.update(NODE_SETTINGS)
+        defaults.update(robot_source.URDF_PARAMETERS)
+        self._defaults = defaults
         flexible = ParameterDescriptor(dynamic_typing=True)
-        for name in (*robot.ROBOT_PARAMETERS, *NODE_SETTINGS):
+        for name in (*robot.ROBOT_PARAMETERS, *NODE_SETTINGS, *robot_source.URDF_PARAMETERS):
             if not self.has_parameter(name):
                 self.declare_parameter(name, defaults.get(name), flexible)
         self.recorder: BagRecorder | None = None
@@ -126,17 +132,34 @@ class InverseDynamicsNode(Node):
         self.started = False
 
     def parameter_values(self) -> dict[str, Any]:
-        """Every declared parameter by name (plain Python values)."""
-        names = self.list_parameters([], 0).names
-        return {name: plain_value(self.get_parameter(name).value) for name in names
+        """
+        Every parameter given or declared, by name (plain Python values).
+
+        An empty list from the command line or a params file comes without a
+        type (unset): it is an empty list for parameters whose default is a
+        list.  Overrides of undeclared names are included, so that the
+        validation reports them as unknown.
+        """
+        values = {}
+        for name in self.list_parameters([], 0).names:
+            value = plain_value(self.get_parameter(name).value)
+            if value is None and isinstance(self._defaults.get(name), list):
+                value = []
+            values[name] = value
+        # rclpy has no public accessor for the overrides of undeclared names.
+        for name, parameter in self._parameter_overrides.items():
+            values.setdefault(name, plain_value(parameter.value))
+        return {name: value for name, value in values.items()
                 if not name.startswith('qos_overrides.')}
 
     def setup(self) -> None:
         """Validate the parameters, build the model, and start the topics (and the bag)."""
         values = self.parameter_values()
         settings = validate_settings(values)
-        model = robot.RobotModel(robot.prr_chain(robot.validate_parameters(
-            {name: value for name, value in values.items() if name not in NODE_SETTINGS})))
+        source = robot_source.from_parameters(values)
+        if source.chain is not None:
+            self.get_logger().info(source.describe())
+        model = source.model
         self.settings, self.model = settings, model
         self.pipeline = live.LivePipeline(model, settings['max_gap'],
                                           settings['acceleration_cutoff'])

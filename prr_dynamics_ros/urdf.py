@@ -135,7 +135,8 @@ def load_urdf(source: str | os.PathLike, root_link: str | None = None,
     Load a robot for inverse dynamics from a URDF string or file.
 
     ``source`` is URDF XML text (a string starting with ``<``, e.g. the
-    ``robot_description`` parameter) or the path of a URDF file.
+    ``robot_description`` parameter) or the path of a URDF file
+    (``package://`` and ``file://`` URIs resolved by :func:`resolve_path`).
     ``root_link``/``tip_link`` choose the chain (default: the root of the
     tree, and the end of its only branch of moving joints); ``gravity`` is in
     the root link's frame (m/s²); ``fixed_joints`` names moving joints to lock
@@ -182,6 +183,33 @@ def describe(chain: SerialChain) -> str:
 # --- reading -----------------------------------------------------------------------------
 
 
+def resolve_path(path: str) -> str:
+    """
+    Return the file a ``package://PACKAGE/PATH`` or ``file://PATH`` URI names.
+
+    ``package://`` resolves through the ament index (the package's share
+    directory, as ROS tools do), and for this package falls back to the
+    source tree.  Other paths are returned unchanged.  Raises
+    :class:`UrdfError` for a package that cannot be found.
+    """
+    if path.startswith('file://'):
+        return path[len('file://'):]
+    if not path.startswith('package://'):
+        return path
+    package, _, relative = path[len('package://'):].partition('/')
+    if not package or not relative:
+        raise UrdfError(f'{path!r} is not a package URI of the form package://PACKAGE/PATH')
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        return os.path.join(get_package_share_directory(package), relative)
+    except (ImportError, LookupError, OSError) as error:
+        source = Path(__file__).resolve().parent.parent
+        if package == PACKAGE and (source / relative).is_file():
+            return os.fspath(source / relative)
+        reason = f'package {package!r} not found' if isinstance(error, LookupError) else error
+        raise UrdfError(f'cannot resolve {path!r}: {reason}') from None
+
+
 def _read(source: str | os.PathLike) -> tuple[str, str]:
     """Return the XML text and a description of where it came from."""
     if isinstance(source, str):
@@ -194,6 +222,7 @@ def _read(source: str | os.PathLike) -> tuple[str, str]:
     path = os.fspath(source)
     if not path.strip():
         raise UrdfError('URDF source is empty (give XML text or a file path)')
+    path = resolve_path(path)
     try:
         data = Path(path).read_bytes()
     except OSError as error:

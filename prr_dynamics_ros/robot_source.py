@@ -1,0 +1,164 @@
+"""
+Which robot a set of node parameters describes: the built-in PRR or a URDF robot.
+
+The node and the offline tools' ``--config`` read the same parameters.  When
+``robot_description`` (URDF XML text, as robot_state_publisher takes it) or
+``urdf_file`` (a path, a ``package://PACKAGE/PATH`` or a ``file://`` URI) is
+set, the robot comes from that URDF, with the chain from ``root_link`` to
+``tip_link`` ('' = the default chain), the ``fixed_joints`` locked at 0 and
+``urdf_gravity`` (m/s², in the URDF root link's frame); the PRR parameters of
+``config/prr.yaml`` are then ignored.  Otherwise the robot is the PRR and the
+URDF-only parameters must keep their defaults.  No ROS imports here.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+from . import urdf
+from .model import (ConfigError, NODE_PARAMETERS, prr_chain, ROBOT_PARAMETERS, RobotModel,
+                    validate_parameters)
+
+#: The URDF parameters and their defaults ('' = off / default chain).
+URDF_PARAMETERS: dict[str, Any] = {
+    'robot_description': '',
+    'urdf_file': '',
+    'root_link': '',
+    'tip_link': '',
+    'fixed_joints': [],
+    'urdf_gravity': list(urdf.DEFAULT_GRAVITY),
+}
+#: The parameters that select a URDF robot.
+SOURCES = ('robot_description', 'urdf_file')
+_PREVIEW = 60
+
+
+@dataclass(frozen=True)
+class RobotSource:
+    """
+    The robot a parameter set describes.
+
+    ``source`` is ``'robot_description'`` or ``'urdf_file'`` for a URDF robot
+    (``chain`` then holds what :func:`urdf.urdf_chain` read), ``None`` for
+    the built-in PRR.
+    """
+
+    model: RobotModel
+    source: str | None = None
+    location: str = ''
+    chain: urdf.UrdfChain | None = None
+    fixed_joints: tuple[str, ...] = ()
+
+    def describe(self) -> str:
+        """Say where a URDF robot came from and list its joints ('' for the PRR)."""
+        chain = self.chain
+        if chain is None:
+            return ''
+        gravity = ' '.join(f'{g:g}' for g in chain.chain.gravity)
+        joints = f'{self.model.dof} joint{"s" if self.model.dof != 1 else ""}'
+        lines = [f'robot {chain.robot_name!r} from {self.source} ({self.location}): '
+                 f'{joints} from root_link {chain.root_link!r} to tip_link '
+                 f'{chain.tip_link!r}, urdf_gravity [{gravity}] m/s² in {chain.root_link!r}; '
+                 f'the PRR parameters ({_prr_summary()}) are ignored']
+        lines += [f'  {line}' for line in urdf.describe(chain.chain).splitlines()]
+        if self.fixed_joints:
+            lines.append(f'  fixed at 0: {", ".join(self.fixed_joints)}')
+        if chain.dropped_links:
+            lines.append(f'  links left out: {", ".join(chain.dropped_links)}')
+        return '\n'.join(lines)
+
+
+def _prr_summary() -> str:
+    groups: dict[str, None] = {}
+    for name in ROBOT_PARAMETERS:
+        head, dot, _ = name.partition('.')
+        groups[f'{head}.*' if dot else head] = None
+    return ', '.join(groups)
+
+
+def _preview(text: str) -> str:
+    return repr(text if len(text) <= _PREVIEW else text[:_PREVIEW] + '...')
+
+
+def _string(values: Mapping[str, Any], name: str) -> str:
+    value = values.get(name, URDF_PARAMETERS[name])
+    if not isinstance(value, str):
+        raise ConfigError(f'{name} must be a string, got {value!r}')
+    return value
+
+
+def _fixed_joints(value: Any) -> tuple[str, ...]:
+    if isinstance(value, str):
+        value = [value] if value else []
+    if (not isinstance(value, (list, tuple))
+            or not all(isinstance(v, str) and v.strip() for v in value)):
+        raise ConfigError(f'fixed_joints must be a list of joint names, got {value!r}')
+    return tuple(value)
+
+
+def _gravity(value: Any) -> list[float]:
+    if (not isinstance(value, (list, tuple)) or len(value) != 3
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                       and math.isfinite(v) for v in value)):
+        raise ConfigError(f'urdf_gravity must be 3 finite numbers (m/s², in the URDF root '
+                          f'link frame), got {value!r}')
+    return [float(v) for v in value]
+
+
+def _check_names(values: Mapping[str, Any]) -> None:
+    unknown = sorted(set(values) - set(ROBOT_PARAMETERS) - NODE_PARAMETERS)
+    if unknown:
+        raise ConfigError(f'unknown parameter {unknown[0]!r} (URDF parameters: '
+                          f'{", ".join(URDF_PARAMETERS)})')
+
+
+def from_parameters(values: Mapping[str, Any]) -> RobotSource:
+    """
+    Build the robot of a flat parameter mapping (dotted names, as the node has them).
+
+    Missing URDF parameters take their defaults.  Raises
+    :class:`model.ConfigError` naming the bad parameter; a URDF problem is
+    reported as ``<robot_description or urdf_file>: <what urdf.py found>``.
+    """
+    description = _string(values, 'robot_description')
+    path = _string(values, 'urdf_file')
+    sources = {'robot_description': description, 'urdf_file': path}
+    given = {name: value for name, value in sources.items() if value.strip()}
+    if len(given) == 2:
+        raise ConfigError('robot_description and urdf_file are both set: give one of them '
+                          '(the URDF text or its file)')
+    root, tip = _string(values, 'root_link'), _string(values, 'tip_link')
+    fixed = _fixed_joints(values.get('fixed_joints', URDF_PARAMETERS['fixed_joints']))
+    gravity = _gravity(values.get('urdf_gravity', URDF_PARAMETERS['urdf_gravity']))
+    if not given:
+        for name, value in (('root_link', root), ('tip_link', tip),
+                            ('fixed_joints', list(fixed)), ('urdf_gravity', gravity)):
+            if value != URDF_PARAMETERS[name]:
+                raise ConfigError(f'{name} applies to URDF robots only (set robot_description '
+                                  f'or urdf_file); the PRR takes its geometry and gravity '
+                                  f'from its own parameters')
+        return RobotSource(RobotModel(prr_chain(validate_parameters(values))))
+    _check_names(values)
+    (source, value), = given.items()
+    if source == 'robot_description':
+        if not value.lstrip('\ufeff \t\r\n').startswith('<'):
+            raise ConfigError(f'robot_description must be URDF XML text (a file path goes in '
+                              f'urdf_file), got {_preview(value)}')
+        location = f'URDF string, {len(value)} characters'
+    else:
+        if value.lstrip().startswith('<'):
+            raise ConfigError(f'urdf_file must be a file path or package:// URI (URDF XML '
+                              f'text goes in robot_description), got {_preview(value)}')
+        try:
+            resolved = urdf.resolve_path(value)
+        except urdf.UrdfError as error:
+            raise ConfigError(f'urdf_file: {error}') from None
+        location = value if resolved == value else f'{value} = {resolved}'
+    try:
+        chain = urdf.urdf_chain(value, root_link=root or None, tip_link=tip or None,
+                                gravity=gravity, fixed_joints=fixed)
+    except ConfigError as error:
+        raise ConfigError(f'{source}: {error}') from None
+    return RobotSource(RobotModel(chain.chain), source, location, chain, fixed)
