@@ -46,16 +46,26 @@ class ConfigError(ValueError):
     """A robot parameter is missing, unknown or has an invalid value."""
 
 
-def default_config_path() -> Path:
-    """Return ``config/prr.yaml``: in the source tree, else the installed share dir."""
-    source = Path(__file__).resolve().parent.parent / 'config' / 'prr.yaml'
+def package_file(relative: str) -> Path:
+    """
+    Return a file of this package: in the source tree, else in the installed share dir.
+
+    ``relative`` is the path under the package root (``config/prr.yaml``).
+    Raises :class:`ConfigError` when neither has it.
+    """
+    source = Path(__file__).resolve().parent.parent / relative
     if source.is_file():
         return source
     try:
         from ament_index_python.packages import get_package_share_directory
-        return Path(get_package_share_directory(PACKAGE)) / 'config' / 'prr.yaml'
+        return Path(get_package_share_directory(PACKAGE)) / relative
     except (ImportError, LookupError) as error:
-        raise ConfigError(f'cannot find the default config/prr.yaml: {error}') from None
+        raise ConfigError(f'cannot find {relative}: {error}') from None
+
+
+def default_config_path() -> Path:
+    """Return ``config/prr.yaml``: in the source tree, else the installed share dir."""
+    return package_file('config/prr.yaml')
 
 
 def read_parameters(path: str | os.PathLike) -> dict[str, Any]:

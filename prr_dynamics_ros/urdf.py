@@ -52,7 +52,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .chain import Joint, Link, SerialChain, Transform
-from .model import PACKAGE, ConfigError, RobotModel
+from .model import ConfigError, package_file, PACKAGE, RobotModel
 
 #: Gravity used when none is given: −9.81 m/s² along the root frame's z axis.
 DEFAULT_GRAVITY = (0.0, 0.0, -9.81)
@@ -159,14 +159,7 @@ def urdf_chain(source: str | os.PathLike, root_link: str | None = None,
 
 def default_urdf_path() -> Path:
     """Return ``urdf/prr.urdf``: in the source tree, else the installed share dir."""
-    source = Path(__file__).resolve().parent.parent / 'urdf' / 'prr.urdf'
-    if source.is_file():
-        return source
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        return Path(get_package_share_directory(PACKAGE)) / 'urdf' / 'prr.urdf'
-    except (ImportError, LookupError) as error:
-        raise UrdfError(f'cannot find urdf/prr.urdf: {error}') from None
+    return package_file('urdf/prr.urdf')
 
 
 def describe(chain: SerialChain) -> str:

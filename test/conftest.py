@@ -65,3 +65,32 @@ def colcon_install(tmp_path_factory: pytest.TempPathFactory) -> ColconInstall:
     lines = sourced.stdout.decode().split('\0')
     setup_env = dict(line.split('=', 1) for line in lines if '=' in line)
     return ColconInstall(workspace, workspace / 'install' / PACKAGE, setup_env)
+
+
+@pytest.fixture(scope='module')
+def context():
+    """Give the test process its own rclpy Context, for tests that talk over DDS."""
+    import rclpy
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+@pytest.fixture
+def processes():
+    """Collect the processes a test starts; kill any still running at the end."""
+    started: list = []
+    yield started
+    for process in started:
+        process.kill()
+
+
+@pytest.fixture
+def peers():
+    """Collect the rclpy test peers a test makes; destroy them at the end."""
+    made: list = []
+    yield made
+    for peer in made:
+        peer.destroy()

@@ -18,7 +18,6 @@ from ament_index_python.packages import get_package_prefix, get_package_share_di
 from node_harness import joint_state, Peer, Process, run, sample, stamp_ns, T0_NS
 import numpy as np
 import pytest
-import rclpy
 from rclpy.qos import QoSProfile
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
@@ -34,33 +33,6 @@ from prr_dynamics_ros.trajectory import report_trajectory
 NAMES = ['joint1', 'joint2', 'joint3']
 REPO = Path(__file__).resolve().parent.parent
 CONFIG = REPO / 'config' / 'prr.yaml'
-
-
-@pytest.fixture(scope='module')
-def context():
-    """Give the test process its own rclpy context."""
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
-@pytest.fixture
-def processes():
-    """Collect the processes a test starts; kill any still running at the end."""
-    started: list[Process] = []
-    yield started
-    for process in started:
-        process.kill()
-
-
-@pytest.fixture
-def peers():
-    """Collect the test peers; destroy them at the end."""
-    made: list[Peer] = []
-    yield made
-    for peer in made:
-        peer.destroy()
 
 
 def start(colcon_install, processes, tmp_path, *ros_args: str,

@@ -16,40 +16,12 @@ import time
 from node_harness import joint_state, Peer, Process, run, sample, stamp_ns, T0_NS
 import numpy as np
 import pytest
-import rclpy
 
 from prr_dynamics_ros.model import load_robot, RobotModel
 from prr_dynamics_ros.urdf import load_urdf
 from urdf_oracle import pinocchio_model, pinocchio_terms, UR5
 
 DT_NS = 1_000_000
-
-
-@pytest.fixture(scope='module')
-def context():
-    """Give the test process its own rclpy context."""
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
-@pytest.fixture
-def processes():
-    """Collect the processes a test starts; kill any still running at the end."""
-    started: list[Process] = []
-    yield started
-    for process in started:
-        process.kill()
-
-
-@pytest.fixture
-def peers():
-    """Collect the test peers; destroy them at the end."""
-    made: list[Peer] = []
-    yield made
-    for peer in made:
-        peer.destroy()
 
 
 def start(colcon_install, processes, tmp_path, *ros_args: str) -> Process:
