@@ -48,7 +48,9 @@ class Dynamics:
 
     Forces are in N (prismatic joints), torques in N·m (revolute joints).
     Each vector field has shape (n,) for one sample, (N, n) for a batch;
-    ``mass_matrix`` is (n, n) or (N, n, n) in kg, kg·m or kg·m².
+    ``mass_matrix`` is (n, n) or (N, n, n) in kg, kg·m or kg·m².  A batch's
+    fields are views of one buffer, so they are not C-contiguous: use
+    ``np.ascontiguousarray`` where a C layout is needed.
     """
 
     torque: np.ndarray
@@ -365,22 +367,19 @@ class InverseDynamics:
                         friction=friction, mass_matrix=out[4 * n:].reshape(n, n))
 
     def _batch(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> Dynamics:
+        # One row per output over all samples; the fields are views of it
+        # (transposed, so not C-contiguous), which spares copying every output.
         n, count = self.chain.dof, q.shape[0]
-        vectors = np.empty((4, count, n))
-        mass = np.empty((count, n, n))
-        flat_mass = mass.reshape(count, n * n)
-        size = min(CHUNK, count)
-        work = np.empty((self._kernels.batch.slots, size))
-        block = np.empty((4 * n + n * n, size))  # one chunk's outputs, row by row
+        rows = np.empty((4 * n + n * n, count))
+        work = np.empty((self._kernels.batch.slots, min(CHUNK, count)))
         for start in range(0, count, CHUNK):
             stop = min(start + CHUNK, count)
-            rows = block[:, :stop - start]
             columns = np.concatenate((q[start:stop].T, qd[start:stop].T, qdd[start:stop].T))
             out = self._kernels.batch(*columns, work=work[:, :stop - start])
-            for k, value in enumerate(out):
-                rows[k] = value
-            vectors[:, start:stop] = rows[:4 * n].reshape(4, n, -1).transpose(0, 2, 1)
-            flat_mass[start:stop] = rows[4 * n:].T
+            for row, value in zip(rows[:, start:stop], out):
+                row[...] = value
+        vectors = rows[:4 * n].reshape(4, n, count).transpose(0, 2, 1)
+        mass = rows[4 * n:].reshape(n, n, count).transpose(2, 0, 1)
         friction = self.friction(qd)
         if self._has_friction:
             vectors[0] += friction
