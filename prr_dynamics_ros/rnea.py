@@ -195,10 +195,6 @@ def _joint_geometry(joint: Joint, q: Scalar) -> tuple[Mat, Vec, Vec, Vec]:
     return rot, z, _plus(_apply_t(rot, origin), moved), _plus(origin, _apply(rot, moved))
 
 
-def _sym_apply(m: Mat, v: Vec) -> Vec:
-    return tuple(_dot(row, v) for row in m)
-
-
 def _rotate_inertia(rot: Mat, inertia: Mat) -> Mat:
     """R·I·Rᵀ for a symmetric I, computing the upper triangle only."""
     left = tuple(tuple(_dot(rot[a], tuple(inertia[k][b] for k in range(3))) for b in range(3))
@@ -266,7 +262,7 @@ def composite_dynamics(chain: SerialChain, q: Sequence[Scalar],
         if chain.joints[i].type == 'revolute':
             velocity = _cross(z, offset)
             force = _plus(_scale(mass, velocity), _cross(z, first))
-            moment = _plus(_sym_apply(inertia, z), _cross(first, velocity))
+            moment = _plus(_apply(inertia, z), _cross(first, velocity))
             grav[i] = -_dot(_cross(_plus(first, _scale(mass, offset)), g), z)
         else:
             force, moment = _scale(mass, z), _cross(first, z)
