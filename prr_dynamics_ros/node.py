@@ -38,9 +38,13 @@ from .messages import DecodedJointState, JointStateDecoder, OutputEncoder
 from .recording import STORAGES, BagRecorder, RecordingError
 
 #: Node settings and their defaults (the robot parameters come from the config).
+#: The depths hold 0.5 s at 2 kHz: a stall of this node or of a subscriber (scheduling,
+#: another process) of up to that long comes out as latency rather than loss, the reliable
+#: protocol re-sending from the publishers' history (100 lost about 230 of 340 messages in
+#: a 0.34 s stall at 1 kHz).
 NODE_SETTINGS: dict[str, Any] = {
-    'input_qos_depth': 100,       # history depth of the joint_states subscription
-    'output_qos_depth': 100,      # history depth of each output publisher
+    'input_qos_depth': 1000,      # history depth of the joint_states subscription
+    'output_qos_depth': 1000,     # history depth of each output publisher
     'max_gap': 0.5,               # s: a longer gap between stamps restarts the estimators
     'acceleration_cutoff': 0.0,   # Hz: low-pass on the estimated q̈ (0 = off)
     'record_bag': '',             # bag directory to record to ('' = off); must not exist
