@@ -66,8 +66,10 @@ def role_bare(executor_name: str) -> None:
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
     from prr_dynamics_ros.messages import mass_matrix_message
+    from prr_dynamics_ros.node import NODE_SETTINGS
     node = rclpy.create_node(NODE)
-    qos = QoSProfile(depth=100)
+    # The node's default depths, so that the floor is measured with the same QoS.
+    qos = QoSProfile(depth=NODE_SETTINGS['output_qos_depth'])
     joint_pubs = [node.create_publisher(JointState, t, qos) for t in OUTPUTS[:4]]
     matrix_pub = node.create_publisher(Float64MultiArray, OUTPUTS[4], qos)
     matrix = mass_matrix_message([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
@@ -76,7 +78,8 @@ def role_bare(executor_name: str) -> None:
         for publisher in joint_pubs:
             publisher.publish(message)
         matrix_pub.publish(matrix)
-    node.create_subscription(JointState, INPUT, republish, qos)
+    node.create_subscription(JointState, INPUT, republish,
+                             QoSProfile(depth=NODE_SETTINGS['input_qos_depth']))
     executor = _executor(executor_name)
     executor.add_node(node)
     _spin(rclpy, executor)
