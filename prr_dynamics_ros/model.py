@@ -105,7 +105,8 @@ def flatten(tree: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
     return flat
 
 
-def _number(name: str, value: Any) -> float:
+def number(name: str, value: Any) -> float:
+    """Check that parameter ``name`` is a finite number; return it as a float."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(f'{name} must be a number, got {value!r}')
     if not math.isfinite(value):
@@ -113,33 +114,35 @@ def _number(name: str, value: Any) -> float:
     return float(value)
 
 
-def _numbers(name: str, value: Any, count: int) -> np.ndarray:
+def numbers(name: str, value: Any, count: int) -> np.ndarray:
+    """Check that parameter ``name`` is a list of ``count`` finite numbers; return an array."""
     if not isinstance(value, (list, tuple)) or len(value) != count:
         raise ConfigError(f'{name} must be a list of {count} numbers, got {value!r}')
-    return np.array([_number(f'{name}[{i}]', v) for i, v in enumerate(value)])
+    return np.array([number(f'{name}[{i}]', v) for i, v in enumerate(value)])
 
 
-def _at_least(name: str, value: Any, low: float, strict: bool) -> float:
-    number = _number(name, value)
-    if number < low or (strict and number == low):
+def at_least(name: str, value: Any, low: float, strict: bool) -> float:
+    """Check that parameter ``name`` is a finite number > ``low`` (``strict``) or >= ``low``."""
+    checked = number(name, value)
+    if checked < low or (strict and checked == low):
         raise ConfigError(f'{name} must be {">" if strict else ">="} {low:g}, got {value!r}')
-    return number
+    return checked
 
 
 def _inertia(name: str, value: Any) -> np.ndarray:
     """Read an inertia tensor from one number (isotropic), 6 (URDF order) or 9 values."""
     if isinstance(value, (list, tuple)) and len(value) == 6:
-        xx, xy, xz, yy, yz, zz = _numbers(name, value, 6)
+        xx, xy, xz, yy, yz, zz = numbers(name, value, 6)
         tensor = np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
     elif isinstance(value, (list, tuple)) and len(value) == 9:
-        tensor = _numbers(name, value, 9).reshape(3, 3)
+        tensor = numbers(name, value, 9).reshape(3, 3)
         if not np.allclose(tensor, tensor.T, rtol=0.0, atol=1e-12 * np.abs(tensor).max()):
             raise ConfigError(f'{name} must be symmetric, got {value!r}')
     elif isinstance(value, (list, tuple)):
         raise ConfigError(f'{name} must be one number, 6 values [ixx, ixy, ixz, iyy, iyz, izz] '
                           f'or 9 values (row-major), got {value!r}')
     else:
-        tensor = _number(name, value) * np.eye(3)
+        tensor = number(name, value) * np.eye(3)
     if np.linalg.eigvalsh(tensor).min() <= 0.0:
         raise ConfigError(f'{name} must be positive definite, got {value!r}')
     return tensor
@@ -170,19 +173,19 @@ def validate_parameters(parameters: Mapping[str, Any]) -> dict[str, Any]:
     if missing:
         raise ConfigError(f'missing parameter {missing[0]!r}')
     checked: dict[str, Any] = {'joint_names': _joint_names(parameters['joint_names'])}
-    checked['gravity'] = _numbers('gravity', parameters['gravity'], 3)
+    checked['gravity'] = numbers('gravity', parameters['gravity'], 3)
     for kind in ('viscous', 'coulomb'):
         name = f'friction.{kind}'
-        values = _numbers(name, parameters[name], len(LINKS))
+        values = numbers(name, parameters[name], len(LINKS))
         for i, v in enumerate(parameters[name]):
-            _at_least(f'{name}[{i}]', v, 0.0, strict=False)
+            at_least(f'{name}[{i}]', v, 0.0, strict=False)
         checked[name] = values
     for link in LINKS:
         for key in ('length', 'com_distance'):
             name = f'{link}.{key}'
-            checked[name] = _at_least(name, parameters[name], 0.0, strict=False)
-        checked[f'{link}.mass'] = _at_least(f'{link}.mass', parameters[f'{link}.mass'],
-                                            0.0, strict=True)
+            checked[name] = at_least(name, parameters[name], 0.0, strict=False)
+        checked[f'{link}.mass'] = at_least(f'{link}.mass', parameters[f'{link}.mass'],
+                                           0.0, strict=True)
         checked[f'{link}.inertia'] = _inertia(f'{link}.inertia', parameters[f'{link}.inertia'])
     return checked
 

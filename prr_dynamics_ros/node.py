@@ -62,15 +62,6 @@ def plain_value(value: Any) -> Any:
     return list(value) if isinstance(value, (array.array, tuple)) else value
 
 
-def _number(name: str, value: Any, low: float, strict: bool) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise robot.ConfigError(f'{name} must be a finite number, got {value!r}')
-    if value < low or (strict and value == low):
-        raise robot.ConfigError(f'{name} must be {">" if strict else ">="} {low:g}, '
-                                f'got {value!r}')
-    return float(value)
-
-
 def _depth(name: str, value: Any) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
         raise robot.ConfigError(f'{name} must be an integer >= 1, got {value!r}')
@@ -88,12 +79,12 @@ def validate_settings(values: dict[str, Any]) -> dict[str, Any]:
     checked = {
         'input_qos_depth': _depth('input_qos_depth', values['input_qos_depth']),
         'output_qos_depth': _depth('output_qos_depth', values['output_qos_depth']),
-        'max_gap': _number('max_gap', values['max_gap'], 0.0, strict=True),
-        'acceleration_cutoff': _number('acceleration_cutoff', values['acceleration_cutoff'],
-                                       0.0, strict=False),
+        'max_gap': robot.at_least('max_gap', values['max_gap'], 0.0, strict=True),
+        'acceleration_cutoff': robot.at_least('acceleration_cutoff',
+                                              values['acceleration_cutoff'], 0.0, strict=False),
         'record_storage': _choice('record_storage', values['record_storage'], tuple(STORAGES)),
-        'warn_throttle_period': _number('warn_throttle_period', values['warn_throttle_period'],
-                                        0.0, strict=False),
+        'warn_throttle_period': robot.at_least('warn_throttle_period',
+                                               values['warn_throttle_period'], 0.0, strict=False),
         'executor': _choice('executor', values['executor'], EXECUTORS),
     }
     if not isinstance(values['record_bag'], str):

@@ -15,7 +15,6 @@ from ``config/prr.yaml``), ``frame_id`` (default ''), ``wait_for_subscribers``
 
 from __future__ import annotations
 
-import math
 import sys
 from typing import Any, Sequence
 
@@ -46,9 +45,9 @@ class TrajectoryPublisher(Node):
         for name, value in defaults.items():
             self.declare_parameter(name, value, flexible)
         values = {name: plain_value(self.get_parameter(name).value) for name in defaults}
-        self.amplitudes = _vector('amplitudes', values['amplitudes'], 3)
-        self.rate = _positive('rate', values['rate'])
-        self.duration = _positive('duration', values['duration'], allow_zero=True)
+        self.amplitudes = robot.numbers('amplitudes', values['amplitudes'], 3).tolist()
+        self.rate = robot.at_least('rate', values['rate'], 0.0, strict=True)
+        self.duration = robot.at_least('duration', values['duration'], 0.0, strict=False)
         names = values['joint_names']
         if (not isinstance(names, list) or len(names) != 3
                 or not all(isinstance(n, str) and n for n in names) or len(set(names)) != 3):
@@ -104,22 +103,6 @@ class TrajectoryPublisher(Node):
         message.header.frame_id = self.frame_id
         self.publisher.publish(message)
         self.count += 1
-
-
-def _vector(name: str, value: Any, count: int) -> list[float]:
-    if (not isinstance(value, list) or len(value) != count
-            or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                       and math.isfinite(v) for v in value)):
-        raise robot.ConfigError(f'{name} must be {count} finite numbers, got {value!r}')
-    return [float(v) for v in value]
-
-
-def _positive(name: str, value: Any, allow_zero: bool = False) -> float:
-    if (isinstance(value, bool) or not isinstance(value, (int, float))
-            or not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero)):
-        raise robot.ConfigError(f'{name} must be a finite number {">=" if allow_zero else ">"} 0, '
-                                f'got {value!r}')
-    return float(value)
 
 
 def main(args: Sequence[str] | None = None) -> int:
