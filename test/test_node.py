@@ -482,3 +482,12 @@ def test_trajectory_publisher_invalid_parameter(colcon_install):
     result = run(colcon_install, 'trajectory_publisher', ['--ros-args', '-p', 'rate:=0.0'])
     output = result.stdout + result.stderr
     assert result.returncode == 2 and 'rate' in output and 'Traceback' not in output, output
+
+
+@pytest.mark.parametrize('executable', ['inverse_dynamics_node', 'trajectory_publisher'])
+def test_malformed_ros_args_one_error_line(colcon_install, executable):
+    result = run(colcon_install, executable, ['--ros-args', '-p', 'no_assignment'])
+    assert result.returncode == 2, result.stdout + result.stderr
+    ours = [line for line in result.stderr.splitlines() if line.startswith(f'{executable}: ')]
+    assert len(ours) == 1 and ours[0].startswith(f'{executable}: error: '), result.stderr
+    assert 'no_assignment' in ours[0] and 'Traceback' not in result.stdout + result.stderr

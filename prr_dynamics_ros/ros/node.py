@@ -30,7 +30,6 @@ import rclpy
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
@@ -447,16 +446,10 @@ def main(args: Sequence[str] | None = None) -> int:
     the node destroyed and rclpy shut down (:mod:`.shutdown`).
     """
     with shutdown.StopRequest() as stop:
-        try:
-            rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-        except Exception as error:  # rclpy reports bad --ros-args as RCLError
-            print(f'inverse_dynamics_node: error: {error}', file=sys.stderr)
-            return EXIT_INVALID
-        try:
-            node = InverseDynamicsNode(arguments=args)
-        except (robot.ConfigError, RecordingError) as error:
-            rclpy.logging.get_logger(robot.NODE_NAME).fatal(f'invalid parameter: {error}')
-            rclpy.try_shutdown()
+        node = shutdown.start_node('inverse_dynamics_node', robot.NODE_NAME, args,
+                                   lambda: InverseDynamicsNode(arguments=args),
+                                   (robot.ConfigError, RecordingError))
+        if node is None:
             return EXIT_INVALID
         executor, executor_path = rclpy_adapter.make_executor(node, node.settings['executor'])
         node.get_logger().info(f'rclpy: {node.overrides_path}; {executor_path}')

@@ -18,16 +18,21 @@ action, killing the process with -2 while it finalises).
 from __future__ import annotations
 
 import signal
-from typing import Any, Callable
+import sys
+from typing import Any, Callable, Sequence, TypeVar
 
+import rclpy
 from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 #: The signals that stop a node.
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 #: Longest wait [s] for work before the loop looks at the stop request again: Python runs
 #: signal handlers only between bytecodes of the main thread, not while an executor waits.
 POLL_PERIOD = 0.1
+
+NodeType = TypeVar('NodeType', bound=Node)
 
 
 class StopRequest:
@@ -58,6 +63,31 @@ class StopRequest:
     def requested(self) -> bool:
         """Whether a stop signal came."""
         return self.signal is not None
+
+
+def start_node(program: str, node_name: str, args: Sequence[str] | None,
+               make_node: Callable[[], NodeType],
+               invalid: tuple[type[Exception], ...]) -> NodeType | None:
+    """
+    Initialise rclpy without its signal handlers and build a node; None on invalid input.
+
+    A bad ``--ros-args`` (rclpy's RCLError) is one ``program: error:`` line
+    on stderr; an ``invalid`` exception from ``make_node`` (a bad parameter)
+    is one FATAL line of ``node_name``'s logger, after which rclpy is shut
+    down.  Call it inside the
+    :class:`StopRequest` block, whose handlers then serve the node.
+    """
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as error:  # rclpy reports bad --ros-args as RCLError
+        print(f'{program}: error: {error}', file=sys.stderr)
+        return None
+    try:
+        return make_node()
+    except invalid as error:
+        rclpy.logging.get_logger(node_name).fatal(f'invalid parameter: {error}')
+        rclpy.try_shutdown()
+        return None
 
 
 def spin(node: Node, executor: Executor, stop: StopRequest,

@@ -23,7 +23,6 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
 from ..core import model as robot
@@ -117,16 +116,9 @@ def main(args: Sequence[str] | None = None) -> int:
     acknowledged every message; on a signal it stops at once (:mod:`.shutdown`).
     """
     with shutdown.StopRequest() as stop:
-        try:
-            rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-        except Exception as error:  # rclpy reports bad --ros-args as RCLError
-            print(f'{NODE_NAME}: error: {error}', file=sys.stderr)
-            return EXIT_INVALID
-        try:
-            node = TrajectoryPublisher()
-        except robot.ConfigError as error:
-            rclpy.logging.get_logger(NODE_NAME).fatal(f'invalid parameter: {error}')
-            rclpy.try_shutdown()
+        node = shutdown.start_node(NODE_NAME, NODE_NAME, args, TrajectoryPublisher,
+                                   (robot.ConfigError,))
+        if node is None:
             return EXIT_INVALID
         executor, executor_path = rclpy_adapter.make_executor(node, node.executor_name)
         node.get_logger().info(f'rclpy: {executor_path}')
