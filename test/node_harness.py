@@ -22,6 +22,7 @@ from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+from prr_dynamics_ros.core import model as robot
 from prr_dynamics_ros.core.trajectory import report_trajectory
 
 #: Stamp of trajectory time 0 [ns]: epoch-like, so float seconds would lose precision.
@@ -29,6 +30,8 @@ T0_NS = 1_700_000_000_000_000_000
 #: 1 kHz samples.
 DT_NS = 1_000_000
 TERMS = ('torque', 'inertia', 'coriolis', 'gravity')
+#: The reference robot's parameters in the source tree.
+CONFIG = Path(__file__).resolve().parent.parent / 'config' / 'prr.yaml'
 
 
 def ros_env(colcon_install: Any) -> dict[str, str]:
@@ -95,6 +98,22 @@ class Process:
                 self.popen.kill()
             self.popen.wait()
         self._log.close()
+
+
+def start_node(colcon_install: Any, processes: list, log_dir: Path, *ros_args: str,
+               name: str = 'inverse_dynamics_node', env: dict | None = None) -> 'Process':
+    """Start the installed ``name`` with ``--ros-args *ros_args``; appended to ``processes``."""
+    process = Process(colcon_install, name, ['--ros-args', *ros_args],
+                      log_dir / f'{name}_{len(processes)}.log', env=env)
+    processes.append(process)
+    return process
+
+
+def reference_model(**overrides: Any) -> robot.RobotModel:
+    """Load the reference PRR of ``config/prr.yaml`` with ``overrides`` (name: value)."""
+    parameters = robot.read_parameters(CONFIG)
+    parameters.update(overrides)
+    return robot.load_robot(parameters)
 
 
 def run(colcon_install: Any, name: str, args: Sequence[str], timeout: float = 30.0,

@@ -15,7 +15,8 @@ import signal
 from pathlib import Path
 
 from ament_index_python.packages import get_package_prefix, get_package_share_directory
-from node_harness import joint_state, Peer, Process, run, sample, stamp_ns, T0_NS
+from node_harness import (joint_state, Peer, reference_model, run, sample,
+                          stamp_ns, start_node, T0_NS)
 import numpy as np
 import pytest
 import rclpy
@@ -48,20 +49,6 @@ PARAMS_SECTIONS = {
     '/ns/*': {'ros__parameters': {'ns_star': 4}},
     'other': {'ros__parameters': {'theirs': 3}},
 }
-
-
-def start(colcon_install, processes, tmp_path, *ros_args: str,
-          name: str = 'inverse_dynamics_node', env: dict | None = None) -> Process:
-    process = Process(colcon_install, name, ['--ros-args', *ros_args],
-                      tmp_path / f'{name}_{len(processes)}.log', env=env)
-    processes.append(process)
-    return process
-
-
-def default_model(**overrides) -> robot.RobotModel:
-    parameters = robot.read_parameters(CONFIG)
-    parameters.update(overrides)
-    return robot.load_robot(parameters)
 
 
 #: Issue 10: with the Kalman filter (the default estimator) the published q̇ is the filtered
@@ -147,7 +134,7 @@ def check_outputs(peer: Peer, model: robot.RobotModel, ks, terms=('torque', 'ine
 def test_outputs_match_core_dynamics(colcon_install, context, processes, peers, tmp_path,
                                      estimator):
     chosen = ['-p', f'estimator:={estimator}'] if estimator != 'default' else []
-    node = start(colcon_install, processes, tmp_path, *chosen)
+    node = start_node(colcon_install, processes, tmp_path, *chosen)
     peer = Peer(context, 'joint_states', '/inverse_dynamics')
     peers.append(peer)
     peer.wait_connected()
@@ -156,7 +143,7 @@ def test_outputs_match_core_dynamics(colcon_install, context, processes, peers, 
     ks = range(k0, first_k + 700)
     messages = [joint_state(sample(k)[0], NAMES, sample(k)[1], sample(k)[2]) for k in ks]
     peer.send(messages, [stamp_ns(m) for m in messages])
-    check_outputs(peer, default_model(), list(ks),
+    check_outputs(peer, reference_model(), list(ks),
                   kalman_settled=settled(first_k, ks) if estimator == 'default' else None)
     assert not any('friction' in t for t in peer.topics)
     assert node.stop() == 0
@@ -167,9 +154,9 @@ def test_outputs_match_core_dynamics(colcon_install, context, processes, peers, 
 
 def test_permuted_joints_params_file_and_overrides(colcon_install, context, processes, peers,
                                                    tmp_path):
-    node = start(colcon_install, processes, tmp_path, '--params-file', str(CONFIG),
-                 '-p', 'link2.mass:=40.0', '-p', 'friction.viscous:=[1.0, 2.0, 3.0]',
-                 '-r', '__node:=permuted', '-r', 'joint_states:=/permuted_in')
+    node = start_node(colcon_install, processes, tmp_path, '--params-file', str(CONFIG),
+                      '-p', 'link2.mass:=40.0', '-p', 'friction.viscous:=[1.0, 2.0, 3.0]',
+                      '-r', '__node:=permuted', '-r', 'joint_states:=/permuted_in')
     terms = ('torque', 'inertia', 'coriolis', 'gravity', 'friction')
     peer = Peer(context, '/permuted_in', '/permuted', terms)
     peers.append(peer)
@@ -183,7 +170,7 @@ def test_permuted_joints_params_file_and_overrides(colcon_install, context, proc
                            [math.inf, qd[2], qd[0], qd[1]])
     ks = list(range(k0, -50 + 450))
     peer.send([message(k) for k in ks], [sample(k)[0] for k in ks])
-    model = default_model(**{'link2.mass': 40.0, 'friction.viscous': [1.0, 2.0, 3.0]})
+    model = reference_model(**{'link2.mass': 40.0, 'friction.viscous': [1.0, 2.0, 3.0]})
     check_outputs(peer, model, ks, terms, kalman_settled=settled(-50, ks))
     assert node.stop() == 0
 
@@ -192,9 +179,9 @@ def test_bad_inputs_dropped_counted_and_node_recovers(colcon_install, context, p
                                                       peers, tmp_path):
     # finite differences: exact outputs right after each restart (the Kalman filter's are
     # checked after it settles, test_outputs_match_core_dynamics)
-    node = start(colcon_install, processes, tmp_path, '-p', 'warn_throttle_period:=0.0',
-                 '-p', 'max_gap:=0.05', '-p', 'estimator:=finite_difference',
-                 '-r', '__node:=bad', '-r', 'joint_states:=/bad_in')
+    node = start_node(colcon_install, processes, tmp_path, '-p', 'warn_throttle_period:=0.0',
+                      '-p', 'max_gap:=0.05', '-p', 'estimator:=finite_difference',
+                      '-r', '__node:=bad', '-r', 'joint_states:=/bad_in')
     peer = Peer(context, '/bad_in', '/bad')
     peers.append(peer)
     peer.wait_connected()
@@ -238,7 +225,7 @@ def test_bad_inputs_dropped_counted_and_node_recovers(colcon_install, context, p
     assert peer.stamps.issuperset(expected)
     assert not peer.stamps.intersection({sample(j)[0] for j in (gap, gap + 1)})
     assert len(peer.received[peer.torque_topic]) == len(peer.stamps)
-    check_outputs(peer, default_model(), [j for j in good if not gap <= j < gap + 2])
+    check_outputs(peer, reference_model(), [j for j in good if not gap <= j < gap + 2])
     for got in peer.received.values():
         for message in got:
             values = message.data if hasattr(message, 'data') else message.effort
@@ -255,8 +242,8 @@ def test_bad_inputs_dropped_counted_and_node_recovers(colcon_install, context, p
 def test_velocities_estimated_from_positions(colcon_install, context, processes, peers,
                                              tmp_path, estimator):
     chosen = ['-p', f'estimator:={estimator}'] if estimator != 'default' else []
-    node = start(colcon_install, processes, tmp_path, '-r', '__node:=estimated',
-                 '-r', 'joint_states:=/estimated_in', *chosen)
+    node = start_node(colcon_install, processes, tmp_path, '-r', '__node:=estimated',
+                      '-r', 'joint_states:=/estimated_in', *chosen)
     peer = Peer(context, '/estimated_in', '/estimated')
     peers.append(peer)
     peer.wait_connected()
@@ -267,7 +254,7 @@ def test_velocities_estimated_from_positions(colcon_install, context, processes,
     messages = [joint_state(sample(k)[0], NAMES, sample(k)[1]) for k in ks + later]
     peer.send(messages, [sample(k)[0] for k in ks + later[4:]])
     assert not peer.stamps.intersection(sample(k)[0] for k in later[:4])
-    check_outputs(peer, default_model(), ks + later[4:], estimated_velocity=True,
+    check_outputs(peer, reference_model(), ks + later[4:], estimated_velocity=True,
                   kalman_settled=settled(-50, ks) if estimator == 'default' else None)
     assert node.stop() == 0
 
@@ -277,9 +264,9 @@ def test_velocities_estimated_from_positions(colcon_install, context, processes,
 def test_recording_with_sim_time(colcon_install, context, processes, peers, tmp_path,
                                  storage, stop_signal):
     bag = tmp_path / 'recorded'
-    node = start(colcon_install, processes, tmp_path, '-p', f'record_bag:={bag}',
-                 '-p', f'record_storage:={storage}', '-p', 'use_sim_time:=true',
-                 '-r', '__node:=rec', '-r', 'joint_states:=/rec_in')
+    node = start_node(colcon_install, processes, tmp_path, '-p', f'record_bag:={bag}',
+                      '-p', f'record_storage:={storage}', '-p', 'use_sim_time:=true',
+                      '-r', '__node:=rec', '-r', 'joint_states:=/rec_in')
     peer = Peer(context, '/rec_in', '/rec')
     peers.append(peer)
     clock = peer.node.create_publisher(Clock, '/clock', QoSProfile(depth=10))
@@ -408,9 +395,9 @@ def test_unknown_parameter_refused_alike_on_both_rclpy_paths(colcon_install, tmp
 def test_both_rclpy_paths_publish_the_same(colcon_install, context, processes, peers, tmp_path):
     # two publishers (the peers) prime the shared input: the nodes may get their messages
     # in other orders, which only the finite differences' short memory forgets at once
-    nodes = {path: start(colcon_install, processes, tmp_path, '-r', f'__node:={path}',
-                         '-r', 'joint_states:=/paths_in', '-p', 'estimator:=finite_difference',
-                         env=env)
+    nodes = {path: start_node(colcon_install, processes, tmp_path, '-r', f'__node:={path}',
+                              '-r', 'joint_states:=/paths_in',
+                              '-p', 'estimator:=finite_difference', env=env)
              for path, env in (('fast', None), ('public', PUBLIC_RCLPY))}
     fast, public = (Peer(context, '/paths_in', f'/{path}') for path in nodes)
     peers.extend([fast, public])
@@ -457,9 +444,9 @@ def test_trajectory_publisher_exact_velocities_and_duration(
     peer.node.create_subscription(JointState, '/trajectory_out', got.append,
                                   QoSProfile(depth=10000))
     amplitudes = [0.5, 1.5, 2.0]
-    publisher = start(colcon_install, processes, tmp_path, '-p', 'duration:=0.5',
-                      '-p', 'wait_for_subscribers:=1', '-p', 'amplitudes:=[0.5, 1.5, 2.0]',
-                      '-r', 'joint_states:=/trajectory_out', name='trajectory_publisher')
+    publisher = start_node(colcon_install, processes, tmp_path, '-p', 'duration:=0.5',
+                           '-p', 'wait_for_subscribers:=1', '-p', 'amplitudes:=[0.5, 1.5, 2.0]',
+                           '-r', 'joint_states:=/trajectory_out', name='trajectory_publisher')
     peer.spin_until(lambda: publisher.popen.poll() is not None, 30, 'the publisher to exit')
     assert publisher.popen.returncode == 0, publisher.output()
     published = int(re.search(r'published (\d+) messages', publisher.output()).group(1))

@@ -17,7 +17,8 @@ from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
-from node_harness import joint_state, Peer, Process, sample, stamp_ns
+from node_harness import (joint_state, Peer, reference_model, sample, stamp_ns,
+                          start_node)
 import numpy as np
 import pytest
 from rcl_interfaces.srv import DescribeParameters, SetParameters, SetParametersAtomically
@@ -36,19 +37,6 @@ NAMES = ['joint1', 'joint2', 'joint3']
 REPO = Path(__file__).resolve().parent.parent
 CONFIG = REPO / 'config' / 'prr.yaml'
 PRR_URDF = REPO / 'urdf' / 'prr.urdf'
-
-
-def start(colcon_install, processes, tmp_path, *ros_args: str) -> Process:
-    process = Process(colcon_install, 'inverse_dynamics_node', ['--ros-args', *ros_args],
-                      tmp_path / f'node_{len(processes)}.log')
-    processes.append(process)
-    return process
-
-
-def model_of(**overrides) -> robot.RobotModel:
-    parameters = robot.read_parameters(CONFIG)
-    parameters.update(overrides)
-    return robot.load_robot(parameters)
 
 
 def call(peer: Peer, service_type, name: str, request, timeout: float = 20.0):
@@ -95,14 +83,14 @@ def messages(ks):
 
 def test_payload_and_gravity_changed_while_input_flows(colcon_install, context, processes,
                                                        peers, tmp_path):
-    node = start(colcon_install, processes, tmp_path)
+    node = start_node(colcon_install, processes, tmp_path)
     peer = Peer(context, 'joint_states', '/inverse_dynamics')
     peers.append(peer)
     peer.wait_connected()
     k0 = peer.prime(NAMES, -50)
     new = {'payload.mass': 7.5, 'payload.com': [0.2, 0.05, 0.0],
            'payload.inertia': [0.05, 0.0, 0.0, 0.04, 0.0, 0.03], 'gravity': [0.0, -9.81, 0.0]}
-    models = [model_of(), model_of(**new)]
+    models = [reference_model(), reference_model(**new)]
     ks = list(range(k0, k0 + 600))
     batch = messages(ks)
     client = peer.node.create_client(SetParametersAtomically,
@@ -149,7 +137,7 @@ def test_payload_and_gravity_changed_while_input_flows(colcon_install, context, 
         'read-at-start', 'friction-topic', 'atomic-with-bad'])
 def test_bad_changes_refused_and_model_untouched(colcon_install, context, processes, peers,
                                                  tmp_path, values, reason):
-    node = start(colcon_install, processes, tmp_path)
+    node = start_node(colcon_install, processes, tmp_path)
     peer = Peer(context, 'joint_states', '/inverse_dynamics')
     peers.append(peer)
     peer.wait_connected()
@@ -158,13 +146,13 @@ def test_bad_changes_refused_and_model_untouched(colcon_install, context, proces
     k0 = peer.prime(NAMES, -50)
     ks = list(range(k0, k0 + 50))
     peer.send(messages(ks), [sample(k)[0] for k in ks])
-    assert {which_model(peer, sample(k)[0], [model_of()], sample(k)[1]) for k in ks} == {0}
+    assert {which_model(peer, sample(k)[0], [reference_model()], sample(k)[1]) for k in ks} == {0}
     assert node.stop() == 0
     assert 'parameters changed' not in node.output()
 
 
 def test_describe_explains_each_parameter(colcon_install, context, processes, peers, tmp_path):
-    node = start(colcon_install, processes, tmp_path)
+    node = start_node(colcon_install, processes, tmp_path)
     peer = Peer(context, 'joint_states', '/inverse_dynamics')
     peers.append(peer)
     names = ['payload.mass', 'payload.com', 'link2.mass', 'max_gap', 'input_qos_depth',
@@ -194,7 +182,7 @@ def _statuses(peer: Peer, received: list, timeout: float = 10.0) -> dict:
 
 
 def test_diagnostics_levels_and_content(colcon_install, context, processes, peers, tmp_path):
-    node = start(colcon_install, processes, tmp_path, '-p', 'payload.mass:=2.0')
+    node = start_node(colcon_install, processes, tmp_path, '-p', 'payload.mass:=2.0')
     peer = Peer(context, 'joint_states', '/inverse_dynamics')
     peers.append(peer)
     received: list[DiagnosticArray] = []
@@ -259,7 +247,7 @@ def _trajectory(times, names=NAMES, velocities=True, accelerations=True) -> Join
 
 
 def test_trajectory_feedforward(colcon_install, context, processes, peers, tmp_path):
-    node = start(colcon_install, processes, tmp_path)
+    node = start_node(colcon_install, processes, tmp_path)
     peer = Peer(context, 'joint_states', '/inverse_dynamics')
     peers.append(peer)
     got: list[JointTrajectory] = []
@@ -268,7 +256,7 @@ def test_trajectory_feedforward(colcon_install, context, processes, peers, tmp_p
     peer.node.create_subscription(JointTrajectory, '/inverse_dynamics/trajectory_torque',
                                   got.append, QoSProfile(depth=10))
     peer.spin_until(lambda: publisher.get_subscription_count() >= 1, 20, 'the node')
-    model = model_of()
+    model = reference_model()
     times = np.linspace(0.0, 2.0, 201)
     q, qd, qdd = report_trajectory(times)
     exact = model.inverse_dynamics(q, qd, qdd).torque
@@ -328,8 +316,8 @@ def test_robot_description_from_topic(colcon_install, context, processes, peers,
     publisher = peer.node.create_publisher(String, '/robot_description', description.QOS)
     if before:
         publisher.publish(String(data=_description()))
-    node = start(colcon_install, processes, tmp_path, '-p', 'robot_description_source:=topic',
-                 '-p', 'urdf_gravity:=[-9.81, 0.0, 0.0]')
+    node = start_node(colcon_install, processes, tmp_path, '-p', 'robot_description_source:=topic',
+                      '-p', 'urdf_gravity:=[-9.81, 0.0, 0.0]')
     if not before:
         peer.spin_until(lambda: 'waiting for the robot description' in node.output()
                         and publisher.get_subscription_count() >= 1, 20, 'the node to wait')
@@ -337,7 +325,7 @@ def test_robot_description_from_topic(colcon_install, context, processes, peers,
         assert 'inverse dynamics of' not in node.output()
         publisher.publish(String(data=_description()))
     peer.wait_connected()
-    models = [model_of(), model_of(**{'link3.mass': 20.0})]
+    models = [reference_model(), reference_model(**{'link3.mass': 20.0})]
     k0 = peer.prime(NAMES, -50)
     ks = list(range(k0, k0 + 50))
     peer.send(messages(ks), [sample(k)[0] for k in ks])
@@ -369,7 +357,7 @@ def _wrench(frame: str, force, moment) -> WrenchStamped:
 
 def test_tool_wrench_applied_refused_and_expired(colcon_install, context, processes, peers,
                                                  tmp_path):
-    node = start(colcon_install, processes, tmp_path, '-p', 'tool_wrench_timeout:=0.4')
+    node = start_node(colcon_install, processes, tmp_path, '-p', 'tool_wrench_timeout:=0.4')
     peer = Peer(context, 'joint_states', '/inverse_dynamics')
     peers.append(peer)
     terms: dict[int, JointState] = {}
@@ -385,7 +373,7 @@ def test_tool_wrench_applied_refused_and_expired(colcon_install, context, proces
         wrenches.publish(bad)
     peer.spin_until(lambda: 'unknown frame' in node.output(), 20, 'the refusals')
     k0 = peer.prime(NAMES, -50)
-    model = model_of()
+    model = reference_model()
     force, moment = (30.0, -20.0, 10.0), (1.0, 2.0, -3.0)
     wrenches.publish(_wrench('link2', force, moment))
     peer.spin_until(lambda: 'applying the wrench' in node.output(), 20, 'the wrench applied')

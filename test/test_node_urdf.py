@@ -13,7 +13,7 @@ import functools
 import textwrap
 import time
 
-from node_harness import joint_state, Peer, Process, run, sample, stamp_ns, T0_NS
+from node_harness import joint_state, Peer, Process, run, sample, stamp_ns, start_node, T0_NS
 import numpy as np
 import pytest
 
@@ -27,11 +27,8 @@ DT_NS = 1_000_000
 def start(colcon_install, processes, tmp_path, *ros_args: str) -> Process:
     # Finite differences, for q̇ exact and τ at 0.5 % from the first samples: these tests
     # are about the robot source; test_node checks the default estimator's accuracy.
-    process = Process(colcon_install, 'inverse_dynamics_node',
-                      ['--ros-args', '-p', 'estimator:=finite_difference', *ros_args],
-                      tmp_path / f'node_{len(processes)}.log')
-    processes.append(process)
-    return process
+    return start_node(colcon_install, processes, tmp_path, '-p', 'estimator:=finite_difference',
+                      *ros_args)
 
 
 def share(colcon_install) -> str:
