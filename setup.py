@@ -25,14 +25,14 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
-            'dynamics_table = prr_dynamics_ros.tools.dynamics_table:main',
-            'inverse_dynamics_node = prr_dynamics_ros.ros.node:main',
-            'trajectory_publisher = prr_dynamics_ros.ros.trajectory_publisher:main',
-            'process_bag = prr_dynamics_ros.tools.process_bag:main',
-            'plot_dynamics = prr_dynamics_ros.tools.plot_dynamics:main',
-            'symbolic = prr_dynamics_ros.tools.symbolic:main',
-            'compare_effort = prr_dynamics_ros.tools.compare_effort:main',
-            'identify_friction = prr_dynamics_ros.tools.identify_friction:main',
+            'dynamics_table = prr_dynamics_ros.entry:dynamics_table',
+            'inverse_dynamics_node = prr_dynamics_ros.entry:inverse_dynamics_node',
+            'trajectory_publisher = prr_dynamics_ros.entry:trajectory_publisher',
+            'process_bag = prr_dynamics_ros.entry:process_bag',
+            'plot_dynamics = prr_dynamics_ros.entry:plot_dynamics',
+            'symbolic = prr_dynamics_ros.entry:symbolic',
+            'compare_effort = prr_dynamics_ros.entry:compare_effort',
+            'identify_friction = prr_dynamics_ros.entry:identify_friction',
         ],
     },
 )

@@ -1,0 +1,86 @@
+"""
+The executables' entry points: a stop signal during start-up ends the process cleanly.
+
+Importing a tool or node (numpy, rclpy, scipy, the model) takes a few tenths
+of a second, during which Python's default handlers would turn Ctrl-C into a
+KeyboardInterrupt traceback and SIGTERM into an abrupt kill.  Each entry point
+therefore records SIGINT/SIGTERM while it imports its module (this module
+and the package's ``__init__`` import only the standard library), and if one
+came, exits without starting: nodes with 0, as on a stop signal later, tools
+with 130 (SIGINT) or 143 (SIGTERM) and one line saying that nothing was done.
+Otherwise the handlers in place before are restored and the module's ``main``
+runs, installing its own handling.
+"""
+
+from __future__ import annotations
+
+import importlib
+import signal
+import sys
+
+#: Signals recorded during start-up.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def run_main(module: str, program: str, node: bool = False) -> int:
+    """Import ``module`` with stop signals recorded, then return its ``main()``'s exit code."""
+    received: list[int] = []
+    previous = {sig: signal.signal(sig, lambda signum, frame: received.append(signum))
+                for sig in STOP_SIGNALS}
+    try:
+        main = importlib.import_module(module).main
+    finally:
+        if received:
+            for sig in STOP_SIGNALS:  # the process is ending: later signals change nothing
+                signal.signal(sig, signal.SIG_IGN)
+        else:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+    if received:
+        if node:
+            return 0
+        name = 'terminated' if received[0] == signal.SIGTERM else 'interrupted'
+        print(f'{program}: {name} while starting; nothing done', file=sys.stderr)
+        return 143 if received[0] == signal.SIGTERM else 130
+    return main()
+
+
+def inverse_dynamics_node() -> int:
+    """Run ``inverse_dynamics_node`` (:mod:`prr_dynamics_ros.ros.node`)."""
+    return run_main('prr_dynamics_ros.ros.node', 'inverse_dynamics_node', node=True)
+
+
+def trajectory_publisher() -> int:
+    """Run ``trajectory_publisher`` (:mod:`prr_dynamics_ros.ros.trajectory_publisher`)."""
+    return run_main('prr_dynamics_ros.ros.trajectory_publisher', 'trajectory_publisher',
+                    node=True)
+
+
+def process_bag() -> int:
+    """Run ``process_bag`` (:mod:`prr_dynamics_ros.tools.process_bag`)."""
+    return run_main('prr_dynamics_ros.tools.process_bag', 'process_bag')
+
+
+def plot_dynamics() -> int:
+    """Run ``plot_dynamics`` (:mod:`prr_dynamics_ros.tools.plot_dynamics`)."""
+    return run_main('prr_dynamics_ros.tools.plot_dynamics', 'plot_dynamics')
+
+
+def compare_effort() -> int:
+    """Run ``compare_effort`` (:mod:`prr_dynamics_ros.tools.compare_effort`)."""
+    return run_main('prr_dynamics_ros.tools.compare_effort', 'compare_effort')
+
+
+def identify_friction() -> int:
+    """Run ``identify_friction`` (:mod:`prr_dynamics_ros.tools.identify_friction`)."""
+    return run_main('prr_dynamics_ros.tools.identify_friction', 'identify_friction')
+
+
+def dynamics_table() -> int:
+    """Run ``dynamics_table`` (:mod:`prr_dynamics_ros.tools.dynamics_table`)."""
+    return run_main('prr_dynamics_ros.tools.dynamics_table', 'dynamics_table')
+
+
+def symbolic() -> int:
+    """Run ``symbolic`` (:mod:`prr_dynamics_ros.tools.symbolic`)."""
+    return run_main('prr_dynamics_ros.tools.symbolic', 'symbolic')
