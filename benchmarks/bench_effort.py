@@ -19,9 +19,13 @@ Per method: the RMS error of τ_ext over the whole run as a fraction of the
 push's peak joint torque (per joint), the collision flag's detection delay
 and false flags with thresholds at 3× the noise-only τ_ext RMS (from a
 second run without a push), and the tip force error during the push.  A
-third run adds viscous and Coulomb friction to the arm (in the applied
-torque, the controller unaware; the effort is the motor torque), from which
-``identify_friction`` must recover them.
+third run (:func:`mujoco_truth.simulate`) adds known viscous and Coulomb
+friction −(b·q̇ + c·sign(q̇)) to the arm at every 125 µs RK4 step from
+MuJoCo's own q̇ (the controller unaware, and its torque updated at every
+step, as a torque loop faster than the 1 kHz sampling; the effort is the
+motor torque), from which ``identify_friction`` must recover them; it
+prints the errors in standard errors too (z), to check that the reported
+uncertainty holds.
 
 Run by hand: ``make bench-effort`` or ``python benchmarks/bench_effort.py``.
 """
@@ -57,8 +61,8 @@ COULOMB = np.array([1.2, 2.5, 1.0, 0.5, 0.4, 0.3])
 METHODS = ('direct', 'observer')
 
 
-def simulate(duration: float, push: tuple[float, float] | None, friction: bool,
-             rate: float = 1000.0, substeps: int = 8):
+def simulate(duration: float, push: tuple[float, float] | None, rate: float = 1000.0,
+             substeps: int = 8):
     """Return time, q, q̇, motor torque and the true τ_ext (N, n) of one MuJoCo run."""
     import mujoco
 
@@ -89,8 +93,7 @@ def simulate(duration: float, push: tuple[float, float] | None, friction: bool,
         data.qacc[dofs] = qdd_ref[k] + kd * (qd_ref[k] - qd) + kp * (q_ref[k] - q)
         mujoco.mj_inverse(model, data)
         tau = data.qfrc_inverse[dofs].copy()
-        applied = tau - (DAMPING * qd + COULOMB * np.sign(qd) if friction else 0.0)
-        data.qfrc_applied[dofs] = applied
+        data.qfrc_applied[dofs] = tau
         if push is not None and push[0] <= t[k] < push[1]:
             data.xfrc_applied[body, :3] = FORCE
             mujoco.mj_forward(model, data)
@@ -147,6 +150,35 @@ def online(model, sensors, effort, method, thresholds=()):
     return tau, flags, force, cost
 
 
+def friction(model, duration: float) -> None:
+    """Run identify_friction on a MuJoCo run with known friction; print the errors."""
+    run = truth.simulate(ROBOT, duration, continuous=True, damping=DAMPING, coulomb=COULOMB)
+    sensors, effort = stream(run.time, run.q, run.qd, run.torque, seed=7)
+    urdf = truth.ROBOTS[ROBOT][0]
+    with tempfile.TemporaryDirectory() as directory:
+        messages = [(int(s), serialize(joint_state(int(s), model.joint_names, a, b, e)))
+                    for s, a, b, e in zip(sensors.stamp_ns, sensors.q, sensors.qd, effort)]
+        bag = write_bag(Path(directory) / 'rubbing', 'mcap', {
+            '/joint_states': ('sensor_msgs/msg/JointState', messages)})
+        fits = identify_friction.identify(bag, '/joint_states', model)
+        output = Path(directory) / 'friction.yaml'
+        output.write_text(identify_friction.params_file({'urdf_file': str(urdf)}, fits))
+        fitted = load_robot(output).chain.joints   # the params file the node accepts
+    print(f'\nidentify_friction on a {duration:g} s run with friction:')
+    units = ['N·m'] * model.dof
+    print(identify_friction.table(model.joint_names, units, fits, offset=False))
+    viscous = np.array([j.damping for j in fitted])
+    coulomb = np.array([j.friction for j in fitted])
+    for label, got, want, sigma in (
+            ('viscous', viscous, DAMPING, [f.viscous_error for f in fits]),
+            ('Coulomb', coulomb, COULOMB, [f.coulomb_error for f in fits])):
+        within = np.abs(got - want) <= np.maximum(0.05 * want, 0.02)
+        print(f'{label:<8} true {want.tolist()}  fitted {got.round(3).tolist()}  '
+              f'error {(100 * (got / want - 1)).round(1).tolist()} %  error / standard error '
+              f'{((got - want) / np.array(sigma)).round(1).tolist()}  within target: '
+              f'{within.all()}')
+
+
 def main() -> int:
     """Run the benchmark and print its tables."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[1])
@@ -155,8 +187,8 @@ def main() -> int:
     push = (args.duration / 2 - 0.5, args.duration / 2 + 0.5)
     model = truth.package_model(ROBOT)
     began = time.perf_counter()
-    t, q, qd, tau, ext = simulate(args.duration, push, False)
-    quiet_run = simulate(args.duration, None, False)
+    t, q, qd, tau, ext = simulate(args.duration, push)
+    quiet_run = simulate(args.duration, None)
     print(f'simulated 2 runs of {args.duration:g} s in {time.perf_counter() - began:.1f} s; '
           f'push {FORCE.tolist()} N on {TIP} during {push[0]:g}-{push[1]:g} s')
     sensors, effort = stream(t, q, qd, tau)
@@ -195,24 +227,7 @@ def main() -> int:
                   f'{cost:>11.0f}')
     print('targets: offline ≤ 0.10, live ≤ 0.20 of the peak; delay ≤ 30 ms; no false flag '
           '(outside the push and 0.1 s after it); force within 10 % (offline)')
-    t, q, qd, tau, _ = simulate(args.duration, None, True)
-    sensors, effort = stream(t, q, qd, tau, seed=7)
-    with tempfile.TemporaryDirectory() as directory:
-        messages = [(int(s), serialize(joint_state(int(s), model.joint_names, a, b, e)))
-                    for s, a, b, e in zip(sensors.stamp_ns, sensors.q, sensors.qd, effort)]
-        bag = write_bag(Path(directory) / 'rubbing', 'mcap', {
-            '/joint_states': ('sensor_msgs/msg/JointState', messages)})
-        output = Path(directory) / 'friction.yaml'
-        urdf = str(truth.ROBOTS[ROBOT][0])
-        print('\nidentify_friction on the run with friction:')
-        identify_friction.main([str(bag), '--urdf', urdf, '--output', str(output)])
-        fitted = load_robot(output).chain.joints
-    viscous = np.array([j.damping for j in fitted])
-    coulomb = np.array([j.friction for j in fitted])
-    for label, got, want in (('viscous', viscous, DAMPING), ('Coulomb', coulomb, COULOMB)):
-        within = np.abs(got - want) <= np.maximum(0.05 * want, 0.02)
-        print(f'{label:<8} true {want.tolist()}  fitted {got.round(3).tolist()}  '
-              f'error {np.abs(got - want).round(3).tolist()}  within target: {within.all()}')
+    friction(model, args.duration)
     return 0
 
 

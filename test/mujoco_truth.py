@@ -5,9 +5,14 @@ MuJoCo (test and benchmark only) parses the URDF itself and integrates the
 forward dynamics (RK4, ``substeps`` steps per sample), so the motion shares
 nothing with the package.  The robot tracks a smooth multi-sine with
 computed-torque + PD control (MuJoCo's own inverse dynamics, held over each
-sample period); the truth is the applied joint torque at each sample.
-Visuals and collisions are stripped (meshes are not loadable here); joint
-damping, friction loss, armature, limits and contacts are off.
+sample period, or updated every RK4 step with ``continuous``); the truth is
+the applied joint torque at each sample.  Visuals and collisions are
+stripped (meshes are not loadable here); MuJoCo's joint damping, friction
+loss, armature, limits and contacts are off.  Joint friction, when asked
+for, is a known torque −(b·q̇ + c·sign(q̇)) applied (``qfrc_applied``) at
+every RK4 step from the simulator's own q̇, which the controller ignores:
+exactly the package's friction model, where MuJoCo's ``frictionloss`` is a
+regularised constraint.
 
 Sensor models (:func:`measure`) turn a run into what a JointState stream
 carries: 17-bit positions per revolution (1 µm for prismatic joints), velocity
@@ -58,6 +63,7 @@ class Run:
     qd: np.ndarray
     qdd: np.ndarray
     torque: np.ndarray
+    friction: np.ndarray | None = None
 
 
 def package_model(robot: str) -> RobotModel:
@@ -102,14 +108,21 @@ def reference(time: np.ndarray, dof: int, seed: int = 0):
 
 
 def simulate(robot: str, duration: float = 20.0, rate: float = 1000.0, substeps: int = 8,
-             seed: int = 0, bandwidth: float = 5.0) -> Run:
+             seed: int = 0, bandwidth: float = 5.0, continuous: bool = False,
+             damping: np.ndarray | None = None, coulomb: np.ndarray | None = None) -> Run:
     """
     Simulate ``robot`` tracking :func:`reference` for ``duration`` s.
 
     Each sample period the torque τ = M(q)(q̈_ref + Kd ė + Kp e) + h(q, q̇)
     (MuJoCo's inverse dynamics; PD critically damped at ``bandwidth`` Hz) is
-    applied and held for ``substeps`` RK4 steps.  q̈ at a sample is the
-    acceleration under that torque.
+    applied and held for ``substeps`` RK4 steps; with ``continuous`` it is
+    computed anew at every step (a torque loop faster than the sampling, as
+    on a real arm: a torque held over the whole sample period acts, on
+    average, half a period after the stamp it is reported with).
+    ``damping`` b and ``coulomb`` c (n,) add the friction torque
+    −(b·q̇ + c·sign(q̇)) at every step (``Run.friction``: its value at each
+    sample, ``Run.torque`` the motor torque).  q̈ at a sample is the
+    acceleration under the torques applied from it.
     """
     import mujoco
 
@@ -133,22 +146,31 @@ def simulate(robot: str, duration: float = 20.0, rate: float = 1000.0, substeps:
              else 'revolute' for name in names]
     count = int(round(duration * rate))
     time = np.arange(count) / rate
-    q_ref, qd_ref, qdd_ref = reference(time, len(names), seed)
+    q_ref, qd_ref, qdd_ref = reference(np.arange(count * substeps) / (rate * substeps),
+                                       len(names), seed)
+    b = np.zeros(len(names)) if damping is None else np.asarray(damping, dtype=float)
+    c = np.zeros(len(names)) if coulomb is None else np.asarray(coulomb, dtype=float)
     data = mujoco.MjData(model)
     data.qpos[qpos], data.qvel[dofs] = q_ref[0], qd_ref[0]
     kp, kd = (2 * np.pi * bandwidth) ** 2, 2 * (2 * np.pi * bandwidth)
-    out = {key: np.empty((count, len(names))) for key in ('q', 'qd', 'qdd', 'torque')}
-    for k in range(count):
+    keys = ('q', 'qd', 'qdd', 'torque', 'friction')
+    out = {key: np.empty((count, len(names))) for key in keys}
+    torque = np.zeros(len(names))
+    for step in range(count * substeps):
+        k, i = divmod(step, substeps)
         q, qd = data.qpos[qpos].copy(), data.qvel[dofs].copy()
-        data.qacc[dofs] = qdd_ref[k] + kd * (qd_ref[k] - qd) + kp * (q_ref[k] - q)
-        mujoco.mj_inverse(model, data)
-        torque = data.qfrc_inverse[dofs].copy()
-        data.qfrc_applied[dofs] = torque
-        mujoco.mj_forward(model, data)
-        out['q'][k], out['qd'][k] = q, qd
-        out['qdd'][k], out['torque'][k] = data.qacc[dofs], torque
-        for _ in range(substeps):
-            mujoco.mj_step(model, data)
+        if continuous or i == 0:
+            data.qacc[dofs] = (qdd_ref[step] + kd * (qd_ref[step] - qd)
+                               + kp * (q_ref[step] - q))
+            mujoco.mj_inverse(model, data)
+            torque = data.qfrc_inverse[dofs].copy()
+        friction = b * qd + c * np.sign(qd)
+        data.qfrc_applied[dofs] = torque - friction
+        if i == 0:
+            mujoco.mj_forward(model, data)
+            out['q'][k], out['qd'][k], out['qdd'][k] = q, qd, data.qacc[dofs]
+            out['torque'][k], out['friction'][k] = torque, friction
+        mujoco.mj_step(model, data)
     return Run(robot, names, types, time, **out)
 
 
