@@ -1,11 +1,23 @@
-"""Friction identification on a simulated UR5 whose joints have friction the controller ignores."""
+"""
+Friction identification on simulated UR5s whose joints have friction the controller ignores.
+
+Two independent simulators: Pinocchio (:mod:`pinocchio_sim`, the per-sample
+fit on exact samples) and MuJoCo (:mod:`mujoco_truth`, friction applied as a
+known torque at every RK4 step; the windowed fit and ``identify_friction``
+on a noisy stream, as the benchmark runs them, for 4 s).
+"""
 
 from __future__ import annotations
 
+from bag_tools import joint_state, serialize, write_bag
+import mujoco_truth as truth
 import numpy as np
 from pinocchio_sim import DT, simulate
-from prr_dynamics_ros.core.identification import fit_friction
+from prr_dynamics_ros.core.estimation import encoder_resolution, estimate_derivatives
+from prr_dynamics_ros.core.identification import fit_friction, fit_friction_windows
+from prr_dynamics_ros.core.model import load_robot
 from prr_dynamics_ros.core.urdf import load_urdf
+from prr_dynamics_ros.tools import identify_friction
 import pytest
 from urdf_oracle import UR5
 
@@ -56,3 +68,93 @@ def test_bad_motion_is_refused():
         fit_friction(np.zeros((50, 1)), np.zeros((50, 1)))
     with pytest.raises(ValueError, match=r'must both be \(N, n\)'):
         fit_friction(np.zeros((5, 2)), np.zeros((5, 3)))
+
+
+def _within_target(got, want) -> bool:
+    """Return whether ``got`` meets the target: within 5 % or 0.02, whichever is larger."""
+    return bool(np.all(np.abs(np.asarray(got) - want) <= np.maximum(0.05 * want, 0.02)))
+
+
+@pytest.fixture(scope='module')
+def mujoco_stream():
+    """Simulate MuJoCo's UR5 with known friction for 4 s; noisy sensors, 1 % effort noise."""
+    run = truth.simulate('ur5', 4.0, continuous=True, damping=DAMPING, coulomb=COULOMB)
+    sensors = truth.measure(run, 'noisy', seed=3)
+    rng = np.random.default_rng(11)
+    effort = run.torque[sensors.rows] * (1 + 0.01 * rng.standard_normal(sensors.q.shape))
+    return run, sensors, effort
+
+
+def test_mujoco_truth_is_the_friction_model(mujoco_stream):
+    run, _, _ = mujoco_stream
+    np.testing.assert_allclose(run.friction, DAMPING * run.qd + COULOMB * np.sign(run.qd))
+    model = truth.package_model('ur5')
+    rigid = model.inverse_dynamics(run.q, run.qd, run.qdd)
+    # the motor torque = the rigid body's + the friction, at every sample
+    np.testing.assert_allclose(run.torque, rigid.torque + run.friction, atol=1e-6)
+
+
+def test_windowed_fit_on_mujoco_within_the_target_and_its_errors(mujoco_stream):
+    _, sensors, effort = mujoco_stream
+    model = truth.package_model('ur5')
+    qd, qdd = estimate_derivatives(sensors.stamp_ns, sensors.q, sensors.qd,
+                                   position_resolution=encoder_resolution(['revolute'] * 6))
+    dynamics = model.inverse_dynamics(sensors.q, qd, qdd)
+    time = (sensors.stamp_ns - sensors.stamp_ns[0]) * 1e-9
+    bias = np.linspace(-1.0, 1.0, 6)
+    for offset in (False, True):
+        known = effort + (bias if offset else 0.0) - dynamics.coriolis - dynamics.gravity
+        fits = fit_friction_windows(time, qd, dynamics.mass_matrix, known, offset=offset,
+                                    min_speed=0.1)
+        viscous = np.array([f.viscous for f in fits])
+        coulomb = np.array([f.coulomb for f in fits])
+        assert _within_target(viscous, DAMPING), viscous
+        assert _within_target(coulomb, COULOMB), coulomb
+        # the reported standard errors hold: every error within 3.5 of them
+        assert np.all(np.abs(viscous - DAMPING) <= 3.5 * np.array([f.viscous_error for f in fits]))
+        assert np.all(np.abs(coulomb - COULOMB) <= 3.5 * np.array([f.coulomb_error for f in fits]))
+        if offset:
+            offsets = np.array([f.offset for f in fits])
+            assert np.all(np.abs(offsets - bias)
+                          <= np.maximum(0.02, 3.5 * np.array([f.offset_error for f in fits])))
+        assert all(f.windows > 40 and f.r_squared > 0.99 for f in fits)
+
+
+def test_identify_friction_on_mujoco_writes_a_loadable_params_file(
+        mujoco_stream, tmp_path, capsys):
+    _, sensors, effort = mujoco_stream
+    names = truth.package_model('ur5').joint_names
+    messages = [(int(s), serialize(joint_state(int(s), names, a, b, e)))
+                for s, a, b, e in zip(sensors.stamp_ns, sensors.q, sensors.qd, effort)]
+    bag = write_bag(tmp_path / 'rubbing', 'mcap', {
+        '/joint_states': ('sensor_msgs/msg/JointState', messages)})
+    output = tmp_path / 'friction.yaml'
+    assert identify_friction.main([str(bag), '--urdf', str(UR5), '--output', str(output)]) == 0
+    assert 'windows' in capsys.readouterr().out
+    fitted = load_robot(output).chain.joints    # what --config and --params-file read
+    assert _within_target([j.damping for j in fitted], DAMPING)
+    assert _within_target([j.friction for j in fitted], COULOMB)
+    assert identify_friction.main([str(bag), '--urdf', str(UR5), '--window', '0']) == 2
+    assert '--window must be > 0' in capsys.readouterr().err
+
+
+def test_windowed_fit_leaves_out_gaps_and_slow_windows():
+    t = np.arange(2000) * 1e-3
+    qd = np.column_stack([np.sin(2 * np.pi * t), np.full_like(t, 0.05)])
+    qdd = np.column_stack([2 * np.pi * np.cos(2 * np.pi * t), np.zeros_like(t)])
+    mass = np.tile(np.diag([3.0, 1.0]), (len(t), 1, 1))
+    known = 3.0 * qdd + 2.0 * qd + 0.5 * np.sign(qd)    # B q̈ + friction
+    plain = fit_friction_windows(t, qd[:, :1], mass[:, :1, :1], known[:, :1], window=0.05)
+    # exact but for the trapezoid rule over 1 ms intervals
+    assert plain[0].viscous == pytest.approx(2.0, abs=1e-3)
+    assert plain[0].coulomb == pytest.approx(0.5, abs=1e-3)
+    gapped = np.concatenate([t[:1240], t[1240:] + 1.0])    # a 1 s gap at full speed
+    fits = fit_friction_windows(gapped, qd[:, :1], mass[:, :1, :1], known[:, :1], window=0.05)
+    assert fits[0].windows < plain[0].windows     # the gap's window is left out, not fitted
+    assert fits[0].viscous == pytest.approx(2.0, abs=1e-3)
+    with pytest.raises(ValueError, match='joint 2: 0 usable windows, need more than 2'):
+        fit_friction_windows(t, qd, mass, known, min_speed=0.1)
+    with pytest.raises(ValueError, match='window must be > 0'):
+        fit_friction_windows(t, qd, mass, known, window=0.0)
+    with pytest.raises(ValueError, match='need time'):
+        fit_friction_windows(t, qd, mass[:, :1], known)

@@ -2,10 +2,11 @@
 ``identify_friction``: per-joint viscous and Coulomb friction from a recording's measured effort.
 
 Fits τ_measured − τ_rigid-body = b·q̇ + c·sign(q̇) (+ o with ``--offset``)
-per joint by least squares over the recording
-(:func:`..core.identification.fit_friction`); τ_rigid-body is the model's
-torque without its friction term, with q̇ and q̈ from the offline estimator.
-Prints each coefficient with its standard error and the fit's R² and RMS;
+per joint by least squares over the recording, averaged over windows of
+``--window`` s (:func:`..core.identification.fit_friction_windows`: the
+inertia term from B(q) and the change of q̇ over each window, no q̈); q̇
+from the offline estimator.  Prints each coefficient with its standard
+error and the fit's R² and RMS;
 ``--output FILE.yaml`` writes a params file that ``--params-file`` (the
 node) and ``--config`` (the offline tools) accept: the robot's parameters
 with ``friction.viscous`` and ``friction.coulomb`` replaced (for a URDF
@@ -26,14 +27,15 @@ import yaml
 
 from .cli import add_robot_arguments, report_error, robot_from_arguments
 from .effort_data import add_effort_bag_arguments, load_effort
-from ..core.identification import fit_friction, FrictionFit
-from ..core.model import ConfigError, default_config_path, NODE_NAME, read_parameters
+from ..core.identification import fit_friction_windows, FrictionFit, WINDOW
+from ..core.model import (ConfigError, default_config_path, NODE_NAME, read_parameters,
+                          RobotModel)
 from ..io.bags import BagError
 from ..schema import force_unit
 
 PROG = 'identify_friction'
-#: Samples slower than this are left out [rad/s or m/s]: the estimated q̈ is smoothed, and
-#: blurs the step of Coulomb friction at a reversal over the estimator's window.
+#: Samples slower than this (and their windows) are left out [rad/s or m/s]: near a
+#: reversal sign(q̇) of the estimated q̇ is uncertain, and a joint may stick.
 MIN_SPEED = 0.1
 
 
@@ -83,16 +85,34 @@ def table(names: Sequence[str], units: Sequence[str], fits: Sequence[FrictionFit
           offset: bool) -> str:
     """Return the fits as a text table, one row per joint, with standard errors."""
     head = (f'{"joint":<16}{"viscous (/s)":>22}{"Coulomb":>20}'
-            + (f'{"offset":>20}' if offset else '') + f'{"R²":>8}{"RMS":>10}{"samples":>9}')
+            + (f'{"offset":>20}' if offset else '') + f'{"R²":>8}{"RMS":>10}{"windows":>9}')
     rows = [head, '-' * len(head)]
     for name, unit, f in zip(names, units, fits):
         rows.append(f'{name:<16}{f.viscous:>11.4g} ± {f.viscous_error:<8.2g}'
                     f'{f.coulomb:>9.4g} ± {f.coulomb_error:<8.2g}'
                     + (f'{f.offset:>9.4g} ± {f.offset_error:<8.2g}' if offset else '')
-                    + f'{f.r_squared:>8.3f}{f.rms:>10.3g}{f.samples:>9d}  [{unit}]')
-    rows.append('± one standard error (independent residuals assumed: a lower bound); '
-                'R² and RMS of the fit to τ_measured − τ_rigid-body.')
+                    + f'{f.r_squared:>8.3f}{f.rms:>10.3g}{f.windows:>9d}  [{unit}]')
+    rows.append('± one standard error (of independent window residuals); R² and RMS of the '
+                'fit to the window means of τ_measured − τ_rigid-body.')
     return '\n'.join(rows)
+
+
+def identify(bag: str | Path, topic: str, model: RobotModel, effort_kind: str = 'total',
+             offset: bool = False, min_speed: float = MIN_SPEED, window: float = WINDOW
+             ) -> list[FrictionFit]:
+    """
+    Fit the friction of ``model``'s joints to the efforts of ``topic`` in ``bag``.
+
+    Raises :class:`BagError` for an unreadable recording or a motion that
+    does not separate the coefficients.
+    """
+    data = load_effort(bag, topic, model, effort_kind)
+    known = data.measured - data.dynamics.coriolis - data.dynamics.gravity
+    try:
+        return fit_friction_windows(data.time, data.qd, data.dynamics.mass_matrix, known,
+                                    offset, min_speed, window)
+    except ValueError as error:
+        raise BagError(f'cannot identify friction: {error}') from None
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -103,7 +123,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--offset', action='store_true',
                         help='also fit a constant offset per joint (a sensor bias)')
     parser.add_argument('--min-speed', type=float, default=MIN_SPEED, metavar='V',
-                        help=f'leave out samples slower than V (default: {MIN_SPEED:g})')
+                        help='leave out the windows with a sample slower than V '
+                             f'(default: {MIN_SPEED:g})')
+    parser.add_argument('--window', type=float, default=WINDOW, metavar='S',
+                        help=f'fit the means over windows of S seconds (default: {WINDOW:g})')
     parser.add_argument('--output', type=Path, metavar='FILE.yaml',
                         help='write the robot\'s params file with the fitted friction')
     add_robot_arguments(parser)
@@ -116,17 +139,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if not args.min_speed >= 0:
             raise ConfigError(f'--min-speed must be >= 0, got {args.min_speed:g}')
+        if not args.window > 0:
+            raise ConfigError(f'--window must be > 0, got {args.window:g}')
         model = robot_from_arguments(args)
         parameters = robot_parameters(args) if args.output is not None else {}
         if args.output is not None and not args.output.parent.is_dir():
             raise BagError(f'--output {str(args.output)!r}: directory '
                            f'{str(args.output.parent)!r} does not exist')
-        data = load_effort(args.bag, args.topic, model, args.effort_kind)
-        rigid = data.dynamics.torque - data.dynamics.friction
-        try:
-            fits = fit_friction(data.qd, data.measured - rigid, args.offset, args.min_speed)
-        except ValueError as error:
-            raise BagError(f'cannot identify friction: {error}') from None
+        fits = identify(args.bag, args.topic, model, args.effort_kind, args.offset,
+                        args.min_speed, args.window)
         units = [force_unit(joint.type) for joint in model.chain.joints]
         print(table(model.joint_names, units, fits, args.offset))
         if args.output is not None:
