@@ -24,8 +24,10 @@ friction −(b·q̇ + c·sign(q̇)) to the arm at every 125 µs RK4 step from
 MuJoCo's own q̇ (the controller unaware, and its torque updated at every
 step, as a torque loop faster than the 1 kHz sampling; the effort is the
 motor torque), from which ``identify_friction`` must recover them; it
-prints the errors in standard errors too (z), to check that the reported
-uncertainty holds.
+prints the errors in standard errors too, to check that the reported
+uncertainty holds.  Two more runs hold the torque over each 1 ms period
+(a controller's command reported at its rate), identified with and
+without ``--held-effort``.
 
 Run by hand: ``make bench-effort`` or ``python benchmarks/bench_effort.py``.
 """
@@ -151,32 +153,37 @@ def online(model, sensors, effort, method, thresholds=()):
 
 
 def friction(model, duration: float) -> None:
-    """Run identify_friction on a MuJoCo run with known friction; print the errors."""
-    run = truth.simulate(ROBOT, duration, continuous=True, damping=DAMPING, coulomb=COULOMB)
-    sensors, effort = stream(run.time, run.q, run.qd, run.torque, seed=7)
+    """Run identify_friction on MuJoCo runs with known friction; print the errors."""
     urdf = truth.ROBOTS[ROBOT][0]
-    with tempfile.TemporaryDirectory() as directory:
-        messages = [(int(s), serialize(joint_state(int(s), model.joint_names, a, b, e)))
-                    for s, a, b, e in zip(sensors.stamp_ns, sensors.q, sensors.qd, effort)]
-        bag = write_bag(Path(directory) / 'rubbing', 'mcap', {
-            '/joint_states': ('sensor_msgs/msg/JointState', messages)})
-        fits = identify_friction.identify(bag, '/joint_states', model)
-        output = Path(directory) / 'friction.yaml'
-        output.write_text(identify_friction.params_file({'urdf_file': str(urdf)}, fits))
-        fitted = load_robot(output).chain.joints   # the params file the node accepts
-    print(f'\nidentify_friction on a {duration:g} s run with friction:')
-    units = ['N·m'] * model.dof
-    print(identify_friction.table(model.joint_names, units, fits, offset=False))
-    viscous = np.array([j.damping for j in fitted])
-    coulomb = np.array([j.friction for j in fitted])
-    for label, got, want, sigma in (
-            ('viscous', viscous, DAMPING, [f.viscous_error for f in fits]),
-            ('Coulomb', coulomb, COULOMB, [f.coulomb_error for f in fits])):
-        within = np.abs(got - want) <= np.maximum(0.05 * want, 0.02)
-        print(f'{label:<8} true {want.tolist()}  fitted {got.round(3).tolist()}  '
-              f'error {(100 * (got / want - 1)).round(1).tolist()} %  error / standard error '
-              f'{((got - want) / np.array(sigma)).round(1).tolist()}  within target: '
-              f'{within.all()}')
+    cases = (('torque updated every step (a fast torque loop)', True, False),
+             ('torque held over each 1 ms period, --held-effort', False, True),
+             ('torque held over each 1 ms period, effort taken as instantaneous', False, False))
+    for number, (label, continuous, held) in enumerate(cases):
+        run = truth.simulate(ROBOT, duration, continuous=continuous, damping=DAMPING,
+                             coulomb=COULOMB)
+        sensors, effort = stream(run.time, run.q, run.qd, run.torque, seed=7)
+        with tempfile.TemporaryDirectory() as directory:
+            messages = [(int(s), serialize(joint_state(int(s), model.joint_names, a, b, e)))
+                        for s, a, b, e in zip(sensors.stamp_ns, sensors.q, sensors.qd, effort)]
+            bag = write_bag(Path(directory) / 'rubbing', 'mcap', {
+                '/joint_states': ('sensor_msgs/msg/JointState', messages)})
+            fits = identify_friction.identify(bag, '/joint_states', model, held=held)
+            output = Path(directory) / 'friction.yaml'
+            output.write_text(identify_friction.params_file({'urdf_file': str(urdf)}, fits))
+            fitted = load_robot(output).chain.joints   # the params file the node accepts
+        print(f'\nidentify_friction on a {duration:g} s run with friction, {label}:')
+        if number == 0:
+            print(identify_friction.table(model.joint_names, ['N·m'] * model.dof, fits, False))
+        viscous = np.array([j.damping for j in fitted])
+        coulomb = np.array([j.friction for j in fitted])
+        for name, got, want, sigma in (
+                ('viscous', viscous, DAMPING, [f.viscous_error for f in fits]),
+                ('Coulomb', coulomb, COULOMB, [f.coulomb_error for f in fits])):
+            within = np.abs(got - want) <= np.maximum(0.05 * want, 0.02)
+            print(f'  {name:<8} true {want.tolist()}  fitted {got.round(3).tolist()}  error '
+                  f'{(100 * (got / want - 1)).round(1).tolist()} %  error / standard error '
+                  f'{((got - want) / np.array(sigma)).round(1).tolist()}  within target: '
+                  f'{within.all()}')
 
 
 def main() -> int:

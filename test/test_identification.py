@@ -120,6 +120,23 @@ def test_windowed_fit_on_mujoco_within_the_target_and_its_errors(mujoco_stream):
         assert all(f.windows > 40 and f.r_squared > 0.99 for f in fits)
 
 
+def test_windowed_fit_of_held_torques_on_mujoco():
+    # the torque held over each 1 ms period (a controller's command, reported at its
+    # stamp): taken as instantaneous it acts 0.5 ms late (viscous -6 % on shoulder_pan)
+    run = truth.simulate('ur5', 4.0, damping=DAMPING, coulomb=COULOMB)
+    sensors = truth.measure(run, 'noisy', seed=5)
+    model = truth.package_model('ur5')
+    qd, qdd = estimate_derivatives(sensors.stamp_ns, sensors.q, sensors.qd,
+                                   position_resolution=encoder_resolution(['revolute'] * 6))
+    dynamics = model.inverse_dynamics(sensors.q, qd, qdd)
+    time = (sensors.stamp_ns - sensors.stamp_ns[0]) * 1e-9
+    fits = fit_friction_windows(time, qd, dynamics.mass_matrix,
+                                -dynamics.coriolis - dynamics.gravity, min_speed=0.1,
+                                held=run.torque[sensors.rows])
+    assert _within_target([f.viscous for f in fits], DAMPING)
+    assert _within_target([f.coulomb for f in fits], COULOMB)
+
+
 def test_identify_friction_on_mujoco_writes_a_loadable_params_file(
         mujoco_stream, tmp_path, capsys):
     _, sensors, effort = mujoco_stream
@@ -134,6 +151,8 @@ def test_identify_friction_on_mujoco_writes_a_loadable_params_file(
     fitted = load_robot(output).chain.joints    # what --config and --params-file read
     assert _within_target([j.damping for j in fitted], DAMPING)
     assert _within_target([j.friction for j in fitted], COULOMB)
+    assert identify_friction.main([str(bag), '--urdf', str(UR5), '--held-effort']) == 0
+    capsys.readouterr()
     assert identify_friction.main([str(bag), '--urdf', str(UR5), '--window', '0']) == 2
     assert '--window must be > 0' in capsys.readouterr().err
 
@@ -158,3 +177,5 @@ def test_windowed_fit_leaves_out_gaps_and_slow_windows():
         fit_friction_windows(t, qd, mass, known, window=0.0)
     with pytest.raises(ValueError, match='need time'):
         fit_friction_windows(t, qd, mass[:, :1], known)
+    with pytest.raises(ValueError, match='held must be'):
+        fit_friction_windows(t, qd, mass, known, held=known[:, :1])

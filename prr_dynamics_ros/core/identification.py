@@ -125,7 +125,8 @@ def fit_friction(qd: ArrayLike, residual: ArrayLike, offset: bool = False,
 
 def fit_friction_windows(time: ArrayLike, qd: ArrayLike, mass_matrix: ArrayLike,
                          known: ArrayLike, offset: bool = False, min_speed: float = MIN_SPEED,
-                         window: float = WINDOW) -> list[FrictionFit]:
+                         window: float = WINDOW, held: ArrayLike | None = None
+                         ) -> list[FrictionFit]:
     """
     Fit b, c (and o) per joint to window means of τ_measured − τ_rigid-body, without q̈.
 
@@ -138,8 +139,11 @@ def fit_friction_windows(time: ArrayLike, qd: ArrayLike, mass_matrix: ArrayLike,
     c·mean(sign q̇) (+ o).  A window is left out for a joint when a sample in
     it is slower than ``min_speed``; a window is left out when it is less
     than 90 % covered or holds an interval longer than ``window`` (a gap).
-    Raises ValueError as :func:`fit_friction`, and for bad shapes or
-    ``window`` ≤ 0.
+    ``held`` (N, n), when given, is a further torque held from each sample
+    to the next (a controller's torque command reported at its rate: on
+    average it acts half a period after its stamp), integrated as such and
+    added to ``known``.  Raises ValueError as :func:`fit_friction`, and for
+    bad shapes or ``window`` ≤ 0.
     """
     t = np.asarray(time, dtype=float)
     qd = np.asarray(qd, dtype=float)
@@ -149,6 +153,8 @@ def fit_friction_windows(time: ArrayLike, qd: ArrayLike, mass_matrix: ArrayLike,
             or mass.shape != qd.shape + qd.shape[1:]):
         raise ValueError(f'need time (N,), qd and known (N, n), mass_matrix (N, n, n); got '
                          f'{t.shape}, {qd.shape}, {known.shape}, {mass.shape}')
+    if held is not None and np.shape(held) != qd.shape:
+        raise ValueError(f'held must be (N, n) as qd {qd.shape}, got {np.shape(held)}')
     if not window > 0:
         raise ValueError(f'window must be > 0, got {window:g}')
     count, n = qd.shape
@@ -158,6 +164,8 @@ def fit_friction_windows(time: ArrayLike, qd: ArrayLike, mass_matrix: ArrayLike,
     # per interval: ∫known dt − ∫B q̈ dt, ∫q̇ dt, ∫sign(q̇) dt, and whether a sample is slow
     impulse = (0.5 * (known[1:] + known[:-1]) * dt[:, None]
                - np.einsum('kij,kj->ki', 0.5 * (mass[1:] + mass[:-1]), np.diff(qd, axis=0)))
+    if held is not None:
+        impulse += np.asarray(held, dtype=float)[:-1] * dt[:, None]
     travel = 0.5 * (qd[1:] + qd[:-1]) * dt[:, None]
     sign = np.sign(qd)
     dwell = 0.5 * (sign[1:] + sign[:-1]) * dt[:, None]

@@ -5,8 +5,9 @@ Fits τ_measured − τ_rigid-body = b·q̇ + c·sign(q̇) (+ o with ``--offset`
 per joint by least squares over the recording, averaged over windows of
 ``--window`` s (:func:`..core.identification.fit_friction_windows`: the
 inertia term from B(q) and the change of q̇ over each window, no q̈); q̇
-from the offline estimator.  Prints each coefficient with its standard
-error and the fit's R² and RMS;
+from the offline estimator; ``--held-effort`` integrates the efforts as
+torques held from their stamp to the next sample.  Prints each coefficient
+with its standard error and the fit's R² and RMS;
 ``--output FILE.yaml`` writes a params file that ``--params-file`` (the
 node) and ``--config`` (the offline tools) accept: the robot's parameters
 with ``friction.viscous`` and ``friction.coulomb`` replaced (for a URDF
@@ -98,19 +99,26 @@ def table(names: Sequence[str], units: Sequence[str], fits: Sequence[FrictionFit
 
 
 def identify(bag: str | Path, topic: str, model: RobotModel, effort_kind: str = 'total',
-             offset: bool = False, min_speed: float = MIN_SPEED, window: float = WINDOW
-             ) -> list[FrictionFit]:
+             offset: bool = False, min_speed: float = MIN_SPEED, window: float = WINDOW,
+             held: bool = False) -> list[FrictionFit]:
     """
     Fit the friction of ``model``'s joints to the efforts of ``topic`` in ``bag``.
 
+    ``held``: the efforts are torques held from their stamp to the next
+    sample (a controller's commands), not instantaneous measurements.
     Raises :class:`BagError` for an unreadable recording or a motion that
     does not separate the coefficients.
     """
     data = load_effort(bag, topic, model, effort_kind)
     known = data.measured - data.dynamics.coriolis - data.dynamics.gravity
+    effort = None
+    if held:
+        effort = data.measured - (data.dynamics.gravity if effort_kind == 'gravity_compensated'
+                                  else 0.0)
+        known = known - effort
     try:
         return fit_friction_windows(data.time, data.qd, data.dynamics.mass_matrix, known,
-                                    offset, min_speed, window)
+                                    offset, min_speed, window, effort)
     except ValueError as error:
         raise BagError(f'cannot identify friction: {error}') from None
 
@@ -127,6 +135,10 @@ def _parser() -> argparse.ArgumentParser:
                              f'(default: {MIN_SPEED:g})')
     parser.add_argument('--window', type=float, default=WINDOW, metavar='S',
                         help=f'fit the means over windows of S seconds (default: {WINDOW:g})')
+    parser.add_argument('--held-effort', action='store_true',
+                        help='the efforts are torques held from their stamp to the next '
+                             'sample (a controller\'s commands at the sampling rate), not '
+                             'instantaneous measurements')
     parser.add_argument('--output', type=Path, metavar='FILE.yaml',
                         help='write the robot\'s params file with the fitted friction')
     add_robot_arguments(parser)
@@ -147,7 +159,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise BagError(f'--output {str(args.output)!r}: directory '
                            f'{str(args.output.parent)!r} does not exist')
         fits = identify(args.bag, args.topic, model, args.effort_kind, args.offset,
-                        args.min_speed, args.window)
+                        args.min_speed, args.window, args.held_effort)
         units = [force_unit(joint.type) for joint in model.chain.joints]
         print(table(model.joint_names, units, fits, args.offset))
         if args.output is not None:
