@@ -4,13 +4,15 @@ Friction identification on simulated UR5s whose joints have friction the control
 Two independent simulators: Pinocchio (:mod:`pinocchio_sim`, the per-sample
 fit on exact samples) and MuJoCo (:mod:`mujoco_truth`, friction applied as a
 known torque at every RK4 step; the windowed fit and ``identify_friction``
-on a noisy stream, as the benchmark runs them, for 4 s).
+on a noisy stream, as the benchmark runs them, for 4 s; the installed node
+with the params file it writes, over real DDS).
 """
 
 from __future__ import annotations
 
 from bag_tools import joint_state, serialize, write_bag
 import mujoco_truth as truth
+from node_harness import joint_state as node_joint_state, Peer, Process, T0_NS, TERMS
 import numpy as np
 from pinocchio_sim import DT, simulate
 from prr_dynamics_ros.core.estimation import encoder_resolution, estimate_derivatives
@@ -24,6 +26,8 @@ from urdf_oracle import UR5
 DAMPING = np.array([2.0, 3.0, 1.5, 0.4, 0.3, 0.2])    # N·m·s/rad
 COULOMB = np.array([1.2, 2.5, 1.0, 0.5, 0.4, 0.3])    # N·m
 HOME = np.array([0.0, -1.0, 1.5, -1.0, 1.2, 0.5])
+UR5_JOINTS = ('shoulder_pan_joint', 'shoulder_lift_joint', 'elbow_joint', 'wrist_1_joint',
+              'wrist_2_joint', 'wrist_3_joint')
 
 
 @pytest.fixture(scope='module')
@@ -137,22 +141,29 @@ def test_windowed_fit_of_held_torques_on_mujoco():
     assert _within_target([f.coulomb for f in fits], COULOMB)
 
 
-def test_identify_friction_on_mujoco_writes_a_loadable_params_file(
-        mujoco_stream, tmp_path, capsys):
+@pytest.fixture(scope='module')
+def identified(mujoco_stream, tmp_path_factory):
+    """Write the MuJoCo stream as a bag; return it and identify_friction's params file."""
     _, sensors, effort = mujoco_stream
     names = truth.package_model('ur5').joint_names
     messages = [(int(s), serialize(joint_state(int(s), names, a, b, e)))
                 for s, a, b, e in zip(sensors.stamp_ns, sensors.q, sensors.qd, effort)]
-    bag = write_bag(tmp_path / 'rubbing', 'mcap', {
+    directory = tmp_path_factory.mktemp('identified')
+    bag = write_bag(directory / 'rubbing', 'mcap', {
         '/joint_states': ('sensor_msgs/msg/JointState', messages)})
-    output = tmp_path / 'friction.yaml'
+    output = directory / 'friction.yaml'
     assert identify_friction.main([str(bag), '--urdf', str(UR5), '--output', str(output)]) == 0
-    assert 'windows' in capsys.readouterr().out
+    return bag, output
+
+
+def test_identify_friction_on_mujoco_writes_a_loadable_params_file(identified, capsys):
+    bag, output = identified
     fitted = load_robot(output).chain.joints    # what --config and --params-file read
     assert _within_target([j.damping for j in fitted], DAMPING)
     assert _within_target([j.friction for j in fitted], COULOMB)
     assert identify_friction.main([str(bag), '--urdf', str(UR5), '--held-effort']) == 0
-    capsys.readouterr()
+    printed = capsys.readouterr().out
+    assert 'windows' in printed and all(name in printed for name in UR5_JOINTS)
     assert identify_friction.main([str(bag), '--urdf', str(UR5), '--window', '0']) == 2
     assert '--window must be > 0' in capsys.readouterr().err
 
@@ -179,3 +190,37 @@ def test_windowed_fit_leaves_out_gaps_and_slow_windows():
         fit_friction_windows(t, qd, mass[:, :1], known)
     with pytest.raises(ValueError, match='held must be'):
         fit_friction_windows(t, qd, mass, known, held=known[:, :1])
+
+
+def test_the_installed_node_runs_with_the_identified_params_file(
+        identified, colcon_install, context, processes, peers, tmp_path):
+    _, output = identified
+    fitted = load_robot(output)
+    viscous = np.array([j.damping for j in fitted.chain.joints])
+    coulomb = np.array([j.friction for j in fitted.chain.joints])
+    node = Process(colcon_install, 'inverse_dynamics_node',
+                   ['--ros-args', '--params-file', str(output), '-r',
+                    'joint_states:=/identified_in'], tmp_path / 'node.log')
+    processes.append(node)
+    peer = Peer(context, '/identified_in', '/inverse_dynamics', TERMS + ('friction',))
+    peers.append(peer)
+    peer.wait_connected()
+
+    def message(k: int):
+        t = k * 1e-3
+        phase = np.arange(6.0)
+        return node_joint_state(T0_NS + k * 1_000_000, fitted.joint_names,
+                                0.5 * np.sin(t + phase), 0.5 * np.cos(2 * t + phase))
+    k = 0
+    while not peer.stamps:      # DDS may drop the first samples right after discovery
+        peer.publisher.publish(message(k))
+        k += 1
+        peer.executor.spin_once(timeout_sec=0.02)
+        assert k < 2000, 'no output from the node'
+    ks = range(k, k + 50)
+    peer.send([message(j) for j in ks], [T0_NS + j * 1_000_000 for j in ks])
+    for got in peer.received['/inverse_dynamics/friction'][-50:]:
+        v = np.array(got.velocity)
+        np.testing.assert_allclose(got.effort, viscous * v + coulomb * np.sign(v), atol=1e-9)
+    assert node.stop() == 0
+    assert 'Traceback' not in node.output()
