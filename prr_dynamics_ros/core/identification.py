@@ -19,8 +19,8 @@ residual variance:
   q and q̇.  A smoothed q̈ cannot follow the steps that Coulomb friction puts
   into the true q̈ at every velocity reversal (of the joint and, through
   B(q), of the others), and the samples within the smoother's window of a
-  reversal bias a per-sample fit: 2-3 % on the viscous coefficients of the
-  benchmark's UR5, with the standard errors 10-25 times too small.  The
+  reversal bias a per-sample fit: by up to 3 % on the viscous coefficients
+  of the benchmark's UR5, and by up to 11 of its standard errors.  The
   windows remove that bias, and their residuals are close to independent, so
   the standard errors hold (benchmarks/bench_effort.py, README "Measured
   effort").
