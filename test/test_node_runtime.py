@@ -357,7 +357,9 @@ def _wrench(frame: str, force, moment) -> WrenchStamped:
 
 def test_tool_wrench_applied_refused_and_expired(colcon_install, context, processes, peers,
                                                  tmp_path):
-    node = start_node(colcon_install, processes, tmp_path, '-p', 'tool_wrench_timeout:=0.4')
+    # the 100 samples below must be processed within the timeout of the wrench's arrival:
+    # at load 10-12 on 2 cores, 0.4 s was not always enough
+    node = start_node(colcon_install, processes, tmp_path, '-p', 'tool_wrench_timeout:=3.0')
     peer = Peer(context, 'joint_states', '/inverse_dynamics')
     peers.append(peer)
     terms: dict[int, JointState] = {}
@@ -391,7 +393,7 @@ def test_tool_wrench_applied_refused_and_expired(colcon_install, context, proces
         rest = sum(np.array(peer.outputs(stamp)[f'/inverse_dynamics/{t}'].effort)
                    for t in ('coriolis', 'gravity'))
         np.testing.assert_allclose(torque, inertia + rest + expected, rtol=0, atol=1e-9)
-    time.sleep(0.6)  # the wrench expires (by arrival time)
+    time.sleep(3.2)  # the wrench expires (by arrival time)
     k1 = ks[-1] + 1
     later = list(range(k1, k1 + 50))
     peer.send(messages(later), [sample(k)[0] for k in later])
