@@ -94,11 +94,22 @@ def one_joint_model():
     return model
 
 
-def time_calls(dynamics, q, qd, qdd) -> float:
-    """Return the wall time [s] of one batch call of ``dynamics``."""
+def time_calls(dynamics, q, qd, qdd, out=None) -> float:
+    """Return the wall time [s] of one batch call of ``dynamics`` (into ``out``, if given)."""
     start = time.perf_counter()
-    dynamics(q, qd, qdd)
+    dynamics(q, qd, qdd, out=out)
     return time.perf_counter() - start
+
+
+def time_threads(dynamics, threads: int, q, qd, qdd, out=None) -> float:
+    """Return :func:`time_calls` with the compiled batch in ``threads`` threads."""
+    from prr_dynamics_ros.core.rnea import THREADS_ENV
+
+    os.environ[THREADS_ENV] = str(threads)
+    try:
+        return time_calls(dynamics, q, qd, qdd, out)
+    finally:
+        del os.environ[THREADS_ENV]
 
 
 def compare(model, pmodel, samples: int, pinocchio_samples: int, repeats: int,
@@ -111,7 +122,7 @@ def compare(model, pmodel, samples: int, pinocchio_samples: int, repeats: int,
     The numpy kernels (``PRR_DYNAMICS_COMPILE=0``'s path) are the in-run baseline of
     the compiled ones; the compiled batch runs in its threads (one per core) and in one.
     """
-    from prr_dynamics_ros.core.rnea import _threads, InverseDynamics, THREADS_ENV
+    from prr_dynamics_ros.core.rnea import _threads, InverseDynamics
 
     fast = model._dynamics
     slow = InverseDynamics(model.chain, compiled=False)
@@ -121,14 +132,19 @@ def compare(model, pmodel, samples: int, pinocchio_samples: int, repeats: int,
     small = one_joint_model()
     small_q = [qk[:1] for qk in q[:count]]
     peak = peak_rate()
-    batch = slow_batch = one_thread = pin_time = small_time = float('inf')
     threads = _threads() if fast.compiled else 1
+    buffer = fast.buffer(samples)
+    # Fresh output arrays (each call allocates, and the kernel's first writes page
+    # them in) and one reused buffer (out=, as a chunked caller does), each in the
+    # batch's threads and in one, interleaved round by round with the baselines.
+    variants = {('fresh output', threads): None, ('reused buffer, out=', threads): buffer}
+    if threads > 1:
+        variants.update({('fresh output', 1): None, ('reused buffer, out=', 1): buffer})
+    best = dict.fromkeys(variants, float('inf'))
+    slow_batch = pin_time = small_time = float('inf')
     for _ in range(repeats):
-        batch = min(batch, time_calls(fast, q, qd, qdd))
-        if threads > 1:
-            os.environ[THREADS_ENV] = '1'
-            one_thread = min(one_thread, time_calls(fast, q, qd, qdd))
-            del os.environ[THREADS_ENV]
+        for key, out in variants.items():
+            best[key] = min(best[key], time_threads(fast, key[1], q, qd, qdd, out))
         slow_batch = min(slow_batch, time_calls(slow, q, qd, qdd))
         pin_time = min(pin_time, time_pinocchio(pmodel, configurations, qd, qdd))
         small_time = min(small_time, time_pinocchio(small, small_q, qd[:, :1], qdd[:, :1]))
@@ -144,17 +160,19 @@ def compare(model, pmodel, samples: int, pinocchio_samples: int, repeats: int,
           f'({1e6 / pin_rate:.3f} µs/sample)')
     print(f'    the same four calls on a one-joint model, about the Python call overhead: '
           f'{1e6 * small_time / count:.3f} µs/sample')
-    rows = [('batch, compiled', batch, threads), ('batch, compiled', one_thread, 1),
-            ('batch, numpy kernels', slow_batch, 1)]
+    rows = [(f'batch, compiled, {kind_}', seconds, used)
+            for (kind_, used), seconds in best.items()]
+    rows.append(('batch, numpy kernels, fresh output', slow_batch, 1))
     for label, seconds, used in rows:
-        if seconds == float('inf'):
-            continue
         rate = samples / seconds
         print(f'  {label} ({used} thread{"s" if used > 1 else ""}, {samples} samples, best of '
               f'{repeats}): {1e6 / rate:.3f} µs/sample, {rate * operations / 1e9:.2f} Gop/s '
               f'= {rate * operations / peak:.2f}x peak; / Pinocchio loop {rate / pin_rate:.1f}x')
-    print(f'  ratio batch compiled / {BASELINE}: {samples / batch / pin_rate:.1f}x  '
-          f'(target >= {targets[1]:g}x); compiled / numpy kernels {slow_batch / batch:.1f}x')
+    batch = best['fresh output', threads]
+    reused = best['reused buffer, out=', threads]
+    print(f'  ratio batch compiled / {BASELINE}: fresh output {samples / batch / pin_rate:.1f}x, '
+          f'reused buffer {samples / reused / pin_rate:.1f}x  (target >= {targets[1]:g}x); '
+          f'compiled / numpy kernels {slow_batch / batch:.1f}x')
     median, slow_median = statistics.median(single), statistics.median(slow_single)
     print(f'  single-sample inverse_dynamics, compiled: median {median * 1e6:.1f} µs, '
           f'p99 {np.percentile(single, 99) * 1e6:.1f} µs  (target median <= {targets[0]:g} µs)')

@@ -193,3 +193,71 @@ def test_threads_do_not_change_the_batch(monkeypatch):
     one = fast(q, qd, qdd)
     monkeypatch.setenv(THREADS_ENV, '3')
     assert_same(fast(q, qd, qdd), one, rtol=0)
+
+
+@pytest.mark.parametrize('compiled_', [True, False])
+def test_batch_into_a_reused_buffer(compiled_):
+    params = dict(DEFAULTS, viscous=[0.3, 0.2, 0.1], coulomb=[1.0, 0.5, 0.25])
+    dynamics = InverseDynamics(load_robot(config_of(params)).chain, compiled=compiled_)
+    q, qd, qdd = random_states(CHUNK + 9, seed=21)
+    qd[:5] = 0.0  # sign(0) = 0: no Coulomb friction at rest
+    buffer = dynamics.buffer(CHUNK + 20)
+    expected = dynamics(q, qd, qdd)
+    for _ in range(2):  # the second call overwrites the first's results in place
+        got = dynamics(q, qd, qdd, out=buffer)
+        assert_same(got, expected, rtol=0)
+        for name in FIELDS:
+            assert np.shares_memory(getattr(got, name), buffer), name
+    np.testing.assert_array_equal(expected.friction[:5], 0.0)
+    for wrong in (np.empty((CHUNK, dynamics.width)), np.empty((CHUNK + 9, dynamics.width + 1)),
+                  np.empty((dynamics.width, CHUNK + 9)).T, buffer.astype(np.float32)):
+        with pytest.raises(ValueError, match='InverseDynamics.buffer'):
+            dynamics(q, qd, qdd, out=wrong)
+
+
+def test_large_angles_and_nan_take_libm_sine_and_cosine():
+    # Beyond SINCOS_LIMIT the kernels' own reduction would be inexact: those samples
+    # (and NaN ones) are redone with libm's sin and cos, in the batch and in one sample.
+    chain = panda().chain
+    fast, slow = InverseDynamics(chain, compiled=True), InverseDynamics(chain, compiled=False)
+    rng = np.random.default_rng(3)
+    q, qd, qdd = (rng.uniform(-3, 3, (200, chain.dof)) for _ in range(3))
+    q[7, 2] = 3.0e6
+    q[40, 0] = -compiled.SINCOS_LIMIT * 1.5
+    q[41, 0] = compiled.SINCOS_LIMIT  # still the kernels' own, exactly at the limit
+    q[99, 4] = np.nan
+    got = fast(q, qd, qdd)
+    finite = np.isfinite(q).all(axis=1)
+    assert_same(SimpleNamespace(**{f: getattr(got, f)[finite] for f in FIELDS}),
+                slow(q[finite], qd[finite], qdd[finite]))
+    assert np.isnan(got.torque[99]).all()
+    for k in (7, 40, 41, 42):
+        one = fast(q[k], qd[k], qdd[k])
+        assert_same(one, SimpleNamespace(**{f: getattr(got, f)[k] for f in FIELDS}), rtol=0)
+        assert_same(one, slow(q[k], qd[k], qdd[k]))
+
+
+def test_sincos_within_one_ulp_of_libm():
+    import math
+    from numba import njit
+
+    namespace = {'njit': njit, 'sin': math.sin, 'cos': math.cos,
+                 'LIMIT': compiled.SINCOS_LIMIT}
+    exec(compiled.SINCOS, namespace)
+    sincos = namespace['sincos']
+
+    @njit
+    def both(x, s, c):
+        for k in range(x.shape[0]):
+            s[k], c[k] = sincos(x[k])
+
+    rng = np.random.default_rng(8)
+    x = np.concatenate([rng.uniform(-bound, bound, 200_000)
+                        for bound in (1.0, 4.0, 100.0, compiled.SINCOS_LIMIT)]
+                       + [np.arange(-64, 65) * (np.pi / 4), [0.0, -0.0, 5e-324, 1e-300]])
+    s, c = np.empty_like(x), np.empty_like(x)
+    both(x, s, c)
+    for got, function in ((s, math.sin), (c, math.cos)):
+        expected = np.array([function(v) for v in x])
+        ulps = np.abs(got - expected) / np.spacing(np.abs(expected))
+        assert ulps.max() <= 1.0

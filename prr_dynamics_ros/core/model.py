@@ -262,14 +262,15 @@ class RobotModel:
         """Return the number of joints."""
         return self.chain.dof
 
-    def inverse_dynamics(self, q, qd, qdd) -> Dynamics:
+    def inverse_dynamics(self, q, qd, qdd, *, out=None) -> Dynamics:
         """
         τ = B(q)q̈ + C(q, q̇)q̇ + G(q) + friction, and each term (see :class:`Dynamics`).
 
         ``q``, ``qd``, ``qdd``: shape (n,) for one sample or (N, n) for a batch,
         in joint order (for the PRR [d1, θ2, θ3]: m, rad; m/s, rad/s; m/s², rad/s²).
+        ``out``: a reused output buffer for batches (``InverseDynamics.__call__``).
         """
-        return self._dynamics(q, qd, qdd)
+        return self._dynamics(q, qd, qdd, out=out)
 
     def jacobian(self, q, frame: str = 'world', link: int | None = None,
                  point=(0.0, 0.0, 0.0)):

@@ -328,8 +328,13 @@ def _trace_breakdown(chain: SerialChain, compiled: bool | None) -> _Kernels:
     cor = rnea_recursion(chain, q, qd, zeros, no_gravity)
     mass, grav = composite_dynamics(chain, q, gravity)
     inertia = [_sum(mass[i][j] * qdd[j] for j in range(n)) for i in range(n)]
+    # Friction as InverseDynamics.friction computes it, added to the rest last.
+    friction = [joint.damping * v + (joint.friction * tracing.sign(v) if joint.friction else 0.0)
+                for joint, v in zip(chain.joints, qd)]
     tau = [inertia[i] + cor[i] + grav[i] for i in range(n)]
-    outputs = [*tau, *inertia, *cor, *grav, *(m for row in mass for m in row)]
+    if any(j.damping or j.friction for j in chain.joints):
+        tau = [tau[i] + friction[i] for i in range(n)]
+    outputs = [*tau, *inertia, *cor, *grav, *friction, *(m for row in mass for m in row)]
     arguments = [*q, *qd, *qdd]
     operations = len(tracing.live_lines(trace, outputs))
     if compiled is not False:
@@ -361,9 +366,6 @@ class InverseDynamics:
     def __init__(self, chain: SerialChain, compiled: bool | None = None) -> None:
         self.chain = chain
         self._kernels = _trace_breakdown(chain, compiled)
-        self._damping = np.array([j.damping for j in chain.joints])
-        self._coulomb = np.array([j.friction for j in chain.joints])
-        self._has_friction = bool(self._damping.any() or self._coulomb.any())
 
     @property
     def compiled(self) -> bool:
@@ -375,21 +377,27 @@ class InverseDynamics:
         """Arithmetic operations per sample in the compiled breakdown."""
         return self._kernels.operations
 
-    def friction(self, qd: np.ndarray) -> np.ndarray:
-        """Viscous plus Coulomb friction, damping·q̇ + friction·sign(q̇), shape of ``qd``."""
-        if not self._has_friction:
-            return np.zeros(qd.shape)
-        viscous = self._damping * qd
-        if self._coulomb.any():
-            viscous += self._coulomb * np.sign(qd)
-        return viscous
+    @property
+    def width(self) -> int:
+        """Values per sample in an output buffer: τ and its four terms (5n), then B (n²)."""
+        n = self.chain.dof
+        return 5 * n + n * n
 
-    def __call__(self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike) -> Dynamics:
+    def buffer(self, count: int) -> np.ndarray:
+        """Return an output buffer for batches of up to ``count`` samples (see ``__call__``)."""
+        return np.empty((count, self.width))
+
+    def __call__(self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike, *,
+                 out: np.ndarray | None = None) -> Dynamics:
         """
         τ and its terms at joint positions, velocities and accelerations.
 
         Inputs are array-likes of shape (n,) or (N, n), in chain joint order
-        (m or rad, m/s or rad/s, m/s² or rad/s²).
+        (m or rad, m/s or rad/s, m/s² or rad/s²).  ``out``, for a batch: an
+        array from :meth:`buffer` (at least N rows) to write the results into
+        instead of a new one, which spares a caller that runs chunk after
+        chunk the cost of fresh memory (its page faults); the returned fields
+        are views of it, valid until it is used again.
         """
         n = self.chain.dof
         q, qd, qdd = (np.asarray(x, dtype=float) for x in (q, qd, qdd))
@@ -398,7 +406,25 @@ class InverseDynamics:
                              f'got {q.shape}, {qd.shape}, {qdd.shape}')
         if q.ndim == 1:
             return self._single(q, qd, qdd)
-        return self._batch(q, qd, qdd)
+        count = q.shape[0]
+        if out is not None and not (
+                out.dtype == np.float64 and out.ndim == 2 and out.shape[0] >= count
+                and out.shape[1] == self.width and out.flags.c_contiguous
+                and out.flags.writeable):
+            raise ValueError(f'out must be a writable C-contiguous float64 array of shape '
+                             f'(>= {count}, {self.width}) (InverseDynamics.buffer); '
+                             f'got {out.dtype} {out.shape}')
+        if self._kernels.compiled is not None:
+            out = self.buffer(count) if out is None else out[:count]
+            self._compiled_batch(q, qd, qdd, out)
+        elif out is None:
+            # Its rows are the numpy kernels' own (one per output): views, not copies.
+            out = self._numpy_batch(q, qd, qdd).T
+        else:
+            out = out[:count]
+            out[...] = self._numpy_batch(q, qd, qdd).T
+        vectors = out[:, :5 * n].reshape(count, 5, n).transpose(1, 0, 2)
+        return Dynamics(*vectors, mass_matrix=out[:, 5 * n:].reshape(count, n, n))
 
     def _single(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> Dynamics:
         n = self.chain.dof
@@ -406,42 +432,29 @@ class InverseDynamics:
             out = self._kernels.compiled.single(np.concatenate((q, qd, qdd)))
         else:
             out = np.array(self._kernels.single(*q.tolist(), *qd.tolist(), *qdd.tolist()))
-        friction = self.friction(qd)
-        torque = out[:n] + friction if self._has_friction else out[:n]
-        return Dynamics(torque=torque, inertia=out[n:2 * n],
-                        coriolis=out[2 * n:3 * n], gravity=out[3 * n:4 * n],
-                        friction=friction, mass_matrix=out[4 * n:].reshape(n, n))
+        return Dynamics(*out[:5 * n].reshape(5, n), mass_matrix=out[5 * n:].reshape(n, n))
 
-    def _batch(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> Dynamics:
-        if self._kernels.compiled is not None:
-            return self._compiled_batch(q, qd, qdd)
-        # One row per output over all samples; the fields are views of it
-        # (transposed, so not C-contiguous), which spares copying every output.
-        n, count = self.chain.dof, q.shape[0]
-        rows = np.empty((4 * n + n * n, count))
+    def _numpy_batch(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        # The numpy kernels compute one row per output over a chunk of samples.
+        count = q.shape[0]
+        rows = np.empty((self.width, count))
         work = np.empty((self._kernels.batch.slots, min(CHUNK, count)))
         for start in range(0, count, CHUNK):
             stop = min(start + CHUNK, count)
             columns = np.concatenate((q[start:stop].T, qd[start:stop].T, qdd[start:stop].T))
-            out = self._kernels.batch(*columns, work=work[:, :stop - start])
-            for row, value in zip(rows[:, start:stop], out):
+            values = self._kernels.batch(*columns, work=work[:, :stop - start])
+            for row, value in zip(rows[:, start:stop], values):
                 row[...] = value
-        vectors = rows[:4 * n].reshape(4, n, count).transpose(0, 2, 1)
-        mass = rows[4 * n:].reshape(n, n, count).transpose(2, 0, 1)
-        friction = self.friction(qd)
-        if self._has_friction:
-            vectors[0] += friction
-        return Dynamics(torque=vectors[0], inertia=vectors[1], coriolis=vectors[2],
-                        gravity=vectors[3], friction=friction, mass_matrix=mass)
+        return rows
 
-    def _compiled_batch(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> Dynamics:
-        # One row of outputs per sample, written by the compiled loop; the
-        # fields are views of it.  Chunks go to threads, one per core, taken
-        # as they come free (a thread stalled by another process's load does
-        # not hold the others), each loop running without the GIL.
-        n, count = self.chain.dof, q.shape[0]
+    def _compiled_batch(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
+                        out: np.ndarray) -> None:
+        # One row of outputs per sample, written by the compiled loop.  Chunks
+        # go to threads, one per core, taken as they come free (a thread
+        # stalled by another process's load does not hold the others), each
+        # loop running without the GIL.
+        count = q.shape[0]
         q, qd, qdd = (np.require(x, requirements=('C', 'W')) for x in (q, qd, qdd))
-        out = np.empty((count, 4 * n + n * n))
         batch = self._kernels.compiled.batch
         starts = range(0, count, CHUNK)
 
@@ -455,13 +468,6 @@ class InverseDynamics:
         else:
             for start in starts:
                 run(start)
-        vectors = out[:, :4 * n].reshape(count, 4, n).transpose(1, 0, 2)
-        mass = out[:, 4 * n:].reshape(count, n, n)
-        friction = self.friction(qd)
-        if self._has_friction:
-            vectors[0] += friction
-        return Dynamics(torque=vectors[0], inertia=vectors[1], coriolis=vectors[2],
-                        gravity=vectors[3], friction=friction, mass_matrix=mass)
 
 
 #: Environment variable: the threads of a compiled batch (default: the usable cores).

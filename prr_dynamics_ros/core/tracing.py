@@ -176,8 +176,18 @@ def cos(a: Scalar) -> Scalar:
     return a.trace.emit('cos', a) if isinstance(a, Sym) else np.cos(a)
 
 
+def sign(a: Scalar) -> Scalar:
+    """Return −1, 0 or 1 (NaN for NaN) by the sign: traced for a symbol, else numpy's."""
+    return a.trace.emit('sign', a) if isinstance(a, Sym) else np.sign(a)
+
+
+def float_sign(x: float) -> float:
+    """Return ``np.sign(x)`` of a float without numpy: −1.0, 1.0, or ``x`` itself (0, NaN)."""
+    return 1.0 if x > 0.0 else -1.0 if x < 0.0 else x
+
+
 _FORMATS = {'+': '{0} + {1}', '-': '{0} - {1}', '*': '{0} * {1}',
-            'neg': '-{0}', 'sin': 'sin({0})', 'cos': 'cos({0})'}
+            'neg': '-{0}', 'sin': 'sin({0})', 'cos': 'cos({0})', 'sign': 'sign({0})'}
 
 
 def operand(value: Scalar) -> str:
@@ -188,7 +198,8 @@ def operand(value: Scalar) -> str:
     return f'({text})' if text.startswith('-') else text
 
 
-_UFUNCS = {'+': 'add', '-': 'subtract', '*': 'multiply', 'neg': 'negative'}
+_UFUNCS = {'+': 'add', '-': 'subtract', '*': 'multiply', 'neg': 'negative',
+           'sign': 'sign'}
 
 
 def live_lines(trace: Trace, outputs: Sequence[Scalar]) -> list[tuple[str, str, tuple]]:
@@ -204,7 +215,7 @@ def live_lines(trace: Trace, outputs: Sequence[Scalar]) -> list[tuple[str, str, 
 
 
 def straight_line(kept: Sequence[tuple[str, str, tuple]], indent: str) -> list[str]:
-    """Return one scalar assignment per operation, ``t7 = t3 * q1``; ``sin``/``cos`` by name."""
+    """Return one scalar assignment per operation, ``t7 = t3 * q1``; functions by name."""
     return [f'{indent}{name} = ' + _FORMATS[op].format(*map(operand, args))
             for name, op, args in kept]
 
@@ -238,7 +249,7 @@ def compile_function(trace: Trace, arguments: Sequence[Sym],
         body = straight_line(kept, '    ')
         body.append(f"    return ({', '.join(map(operand, outputs))},)")
         header, slots = [f'def kernel({names}):'], 0
-        namespace = {'sin': math.sin, 'cos': math.cos}
+        namespace = {'sin': math.sin, 'cos': math.cos, 'sign': float_sign}
     source = '\n'.join([*header, *body])
     exec(compile(source, f'<traced kernel, {len(kept)} operations>', 'exec'), namespace)
     kernel = namespace['kernel']
