@@ -285,9 +285,11 @@ def processing(samples: int) -> None:
 
     What the node does with one JointState message between receiving its CDR
     bytes and publishing (``InverseDynamicsNode._on_joint_state``): the same
-    decoder, ``LivePipeline`` (the node's default settings) and encoder, for
-    the PRR and a 7-joint URDF arm (the Panda), with the compiled kernels and
-    with the numpy kernels.  Positions follow sines at 1 kHz, velocities given.
+    decoder, ``LivePipeline`` (the node's default settings: the Kalman filter)
+    and encoder, for the PRR and a 7-joint URDF arm (the Panda), with the
+    compiled kernels and with the numpy kernels, without efforts and with them
+    (the external-torque stage of the node's default settings).  Positions
+    follow sines at 1 kHz, velocities given.
     """
     import statistics
 
@@ -301,25 +303,30 @@ def processing(samples: int) -> None:
     from prr_dynamics_ros.core import live
     from prr_dynamics_ros.core.urdf import load_urdf
     from prr_dynamics_ros.io.messages import JointStateDecoder, OutputEncoder
-    from prr_dynamics_ros.ros.node import NODE_SETTINGS
+    from prr_dynamics_ros.ros.effort_outputs import effort_stage
+    from prr_dynamics_ros.ros.node import estimator_options, NODE_SETTINGS
 
     robots = {'PRR (3 joints)': lambda: load_robot(),
               'Panda (7 joints)': lambda: load_urdf(PANDA, fixed_joints=PANDA_FINGERS)}
     for name, load in robots.items():
-        for setting in ('1', '0'):
+        for setting, efforts in (('1', False), ('0', False), ('1', True), ('0', True)):
             os.environ['PRR_DYNAMICS_COMPILE'] = setting
             model = load()
-            pipeline = live.LivePipeline(model, NODE_SETTINGS['max_gap'],
-                                         NODE_SETTINGS['acceleration_cutoff'])
+            pipeline = live.LivePipeline(
+                model, NODE_SETTINGS['max_gap'], NODE_SETTINGS['acceleration_cutoff'],
+                external=effort_stage(NODE_SETTINGS, model) if efforts else None,
+                **estimator_options(NODE_SETTINGS))
             encoder = OutputEncoder(model.joint_names, schema.published_terms(model))
             decoder = JointStateDecoder()
             t = np.arange(samples) * 1e-3
             phase = np.arange(model.dof)
             q, qd = np.sin(t[:, None] + phase), np.cos(t[:, None] + phase)
+            effort = model.inverse_dynamics(q, qd, -q).torque + 0.1
             messages = []
             for k in range(samples):
                 message = JointState(name=model.joint_names, position=q[k].tolist(),
-                                     velocity=qd[k].tolist())
+                                     velocity=qd[k].tolist(),
+                                     effort=effort[k].tolist() if efforts else [])
                 message.header.stamp.sec, message.header.stamp.nanosec = divmod(k * 10**6, 10**9)
                 messages.append(serialize_message(message))
             times = []
@@ -327,16 +334,18 @@ def processing(samples: int) -> None:
                 start = time.perf_counter()
                 m = decoder.decode(data)
                 result = pipeline.process(m.sec * 1_000_000_000 + m.nanosec, m.name, m.position,
-                                          m.velocity)
+                                          m.velocity, m.effort)
                 if result.__class__ is live.LiveSample:
                     encoder.encode(m.sec, m.nanosec, m.frame_id, result.q, result.qd,
                                    result.terms, result.mass_matrix)
                 times.append(time.perf_counter() - start)
             kind = 'compiled' if model._dynamics.compiled else 'numpy kernels'
-            print(f'{name}, {kind}: per-sample processing (decode, estimate, dynamics, '
-                  f'encode; {pipeline.processed} of {samples} samples) median '
-                  f'{statistics.median(times) * 1e6:.1f} µs, p99 '
-                  f'{np.percentile(times, 99) * 1e6:.1f} µs', flush=True)
+            print(f'{name}, {kind}, {pipeline.estimator}'
+                  f'{", efforts in (external torque)" if efforts else ""}: per-sample '
+                  f'processing (decode, estimate, dynamics, encode; {pipeline.processed} of '
+                  f'{samples} samples) median {statistics.median(times) * 1e6:.1f} µs, p99 '
+                  f'{np.percentile(times, 99) * 1e6:.1f} µs  (target p99 <= 50 µs for the '
+                  f'Panda); load {_load()}', flush=True)
 
 
 def _load() -> str:

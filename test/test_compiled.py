@@ -261,3 +261,26 @@ def test_sincos_within_one_ulp_of_libm():
         expected = np.array([function(v) for v in x])
         ulps = np.abs(got - expected) / np.spacing(np.abs(expected))
         assert ulps.max() <= 1.0
+
+
+@pytest.mark.parametrize('compiled_', [True, False])
+def test_one_sample_from_any_array_like_and_as_values(compiled_):
+    # The compiled call's fast path takes three C-ordered float64 vectors; lists,
+    # strided views and integer arrays take the general path, to the same results.
+    dynamics = InverseDynamics(panda().chain, compiled=compiled_)
+    rng = np.random.default_rng(17)
+    q, qd, qdd = rng.uniform(-3, 3, (3, 7))
+    expected = dynamics(q, qd, qdd)
+    assert isinstance(expected.torque, np.ndarray) and expected.mass_matrix.shape == (7, 7)
+    wide = np.stack([q, qd, qdd], axis=1)  # columns: strided vectors
+    variants = [(q.tolist(), qd.tolist(), qdd.tolist()), tuple(wide.T),
+                (q, qd, np.zeros(7, dtype=int))]
+    for k, args in enumerate(variants):
+        got = dynamics(*args)
+        reference = expected if k < 2 else dynamics(q, qd, np.zeros(7))
+        assert_same(got, reference, rtol=0)
+    values = dynamics.values(q.tolist(), qd.tolist(), qdd.tolist())
+    assert isinstance(values, list) and all(type(v) is float for v in values)
+    np.testing.assert_array_equal(values, np.concatenate([np.ravel(f) for f in expected]))
+    with pytest.raises(ValueError, match='shape'):
+        dynamics(q[:6], qd[:6], qdd[:6])

@@ -2,10 +2,10 @@
 The traced kernels compiled to machine code with numba, cached on disk per robot.
 
 :mod:`.tracing` records the dynamics of one robot as straight-line scalar
-code.  Here that code becomes a Python module of two numba functions: one
-sample (three vectors in, one output vector out) and a batch (a loop over the
-samples, in threads over chunks of them, each sample's values in registers,
-no temporaries per operation).  The module is written to the cache directory
+code.  Here that code becomes a Python module of numba functions: one
+sample (three vectors in, or one of the three concatenated; one output vector
+out) and a batch (blocks of samples in SIMD lanes, in threads over chunks of
+them, no temporaries per operation).  The module is written to the cache directory
 under a name that hashes its content, the compiler's and numpy's versions and
 this generator's code, and imported from there, so that numba's own on-disk
 cache (``cache=True``, which needs a file) holds the machine code: the first
@@ -52,8 +52,9 @@ class CompiledKernels(NamedTuple):
     """
     The compiled kernels of one robot.
 
-    ``single(x)``: ``x`` is q, q̇, q̈ concatenated (3n float64, C order);
-    returns the outputs in trace order (a new float64 array).
+    ``single(q, qd, qdd)``: three vectors (n float64 each, C order); returns
+    the outputs in trace order (a new float64 array).  ``flat(x)``: the same
+    of q, q̇, q̈ concatenated (3n).
     ``batch(q, qd, qdd, out)``: q, q̇, q̈ (N, n) and ``out`` (N, outputs), all
     float64, C order and writable; writes sample k's outputs to ``out[k]``,
     without the GIL (callers run chunks in threads).  It compiles (or loads
@@ -62,6 +63,7 @@ class CompiledKernels(NamedTuple):
     """
 
     single: Callable
+    flat: Callable
     batch: Callable
     path: Path        #: the generated module in the cache directory
     compiled: bool    #: this process compiled ``single`` (else it came from the cache)
@@ -110,7 +112,8 @@ def compile_kernels(trace: Trace, arguments: Sequence[Sym], outputs: Sequence[Sc
     compiled = bool(sum(module.single.stats.cache_misses.values()))
     if compiled:
         _LOG.info('dynamics kernels compiled in %.1f s, cached in %s', seconds, path.parent)
-    return CompiledKernels(module.single, module.batch, path, compiled, seconds)
+    return CompiledKernels(module.single, module.flat, module.batch, path, compiled,
+                           seconds)
 
 
 def _fallback(reason: str, required: bool) -> None:
@@ -224,15 +227,25 @@ def module_source(kept: Sequence[tuple[str, str, tuple]], arguments: Sequence[Sy
              f'LIMIT = {SINCOS_LIMIT!r}',
              SINCOS,
              '',
-             "@njit('void(float64[::1], float64[::1])', cache=True, nogil=True)",
-             'def core(x, out):',
-             *body('    ', lambda i: f'x[{i}]', 'trig', lambda i: f'out[{i}]'),
+             "@njit('void(float64[::1], float64[::1], float64[::1], float64[::1])',"
+             ' cache=True, nogil=True)',
+             'def core(q, qd, qdd, out):',
+             *body('    ', lambda i: f'{("q", "qd", "qdd")[i // n]}[{i % n}]', 'trig',
+                   lambda i: f'out[{i}]'),
+             '',
+             '',
+             "@njit('float64[::1](float64[::1], float64[::1], float64[::1])', cache=True,"
+             ' nogil=True)',
+             'def single(q, qd, qdd):',
+             f'    out = np.empty({width})',
+             '    core(q, qd, qdd, out)',
+             '    return out',
              '',
              '',
              "@njit('float64[::1](float64[::1])', cache=True, nogil=True)",
-             'def single(x):',
+             'def flat(x):',
              f'    out = np.empty({width})',
-             '    core(x, out)',
+             f'    core(x[:{n}], x[{n}:{2 * n}], x[{2 * n}:], out)',
              '    return out',
              '',
              '',
@@ -251,7 +264,6 @@ def module_source(kept: Sequence[tuple[str, str, tuple]], arguments: Sequence[Sy
              'def batch(q, qd, qdd, out):',
              f'    x = np.zeros({3 * n * size})',
              f'    rows = np.empty({(width + 1) * size})',
-             f'    one = np.empty({3 * n})',
              '    count = q.shape[0]',
              f'    for start in range(0, count, {size}):',
              f'        m = min({size}, count - start)',
@@ -262,8 +274,7 @@ def module_source(kept: Sequence[tuple[str, str, tuple]], arguments: Sequence[Sy
              f'            for i in range({width}):',
              f'                out[start + k, i] = rows[i * {size} + k]',
              f'            if not rows[{width * size} + k] <= LIMIT:',
-             *moved('                ', 'one[{j}]', '{a}[start + k, {i}]'),
-             '                core(one, out[start + k])',
+             '                core(q[start + k], qd[start + k], qdd[start + k], out[start + k])',
              '']
     return '\n'.join(lines)
 

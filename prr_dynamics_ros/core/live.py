@@ -321,6 +321,8 @@ class LivePipeline:
             raise ValueError(f'estimator must be one of {", ".join(LIVE_METHODS)}, '
                              f'got {estimator!r}')
         self.model = model
+        self._values = model.dynamics_values
+        self._dof = model.dof
         self.joint_names = list(model.joint_names)
         self.max_gap_ns = max_gap * 1e9
         self.estimator = estimator
@@ -452,15 +454,16 @@ class LivePipeline:
             if qdd is None:
                 self.warming += 1
                 return None
-        dynamics = self.model.inverse_dynamics(q, qd, qdd)
-        torque = dynamics.torque.tolist()
-        mass = dynamics.mass_matrix.ravel().tolist()
-        if not (isfinite(sum(torque)) and isfinite(sum(mass))) or not all(map(isfinite, qdd)):
+        # τ and its terms, n floats each in TERM_NAMES order, then B row-major.
+        values = self._values(q, qd, qdd)
+        n = self._dof
+        mass = values[len(TERM_NAMES) * n:]
+        if not isfinite(sum(values)) or not all(map(isfinite, qdd)):
             if self._kalman is not None:
                 self.restart()  # the sample that gave it is in the filter's state
             return self._drop(Drop.NOT_FINITE_RESULT)
         self.processed += 1
-        terms = {name: getattr(dynamics, name).tolist() for name in TERM_NAMES}
+        terms = {name: values[i * n:(i + 1) * n] for i, name in enumerate(TERM_NAMES)}
         tau_ext = None
         if tau_measured is not None:
             tau_ext = external.update(stamp_ns, qd, terms, mass, tau_measured)

@@ -272,6 +272,10 @@ class RobotModel:
         """
         return self._dynamics(q, qd, qdd, out=out)
 
+    def dynamics_values(self, q, qd, qdd) -> list[float]:
+        """Return one sample's τ, its terms and B(q) as one list (``InverseDynamics.values``)."""
+        return self._dynamics.values(q, qd, qdd)
+
     def jacobian(self, q, frame: str = 'world', link: int | None = None,
                  point=(0.0, 0.0, 0.0)):
         """

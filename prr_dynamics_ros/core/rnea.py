@@ -52,16 +52,16 @@ IDENTITY: Mat = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 CHUNK = 8192
 
 
-@dataclass(frozen=True)
-class Dynamics:
+class Dynamics(NamedTuple):
     """
     Joint-space inverse dynamics: τ and its terms, in joint order.
 
     Forces are in N (prismatic joints), torques in N·m (revolute joints).
     Each vector field has shape (n,) for one sample, (N, n) for a batch;
-    ``mass_matrix`` is (n, n) or (N, n, n) in kg, kg·m or kg·m².  A batch's
-    fields are views of one buffer, so they are not C-contiguous: use
-    ``np.ascontiguousarray`` where a C layout is needed.
+    ``mass_matrix`` is (n, n) or (N, n, n) in kg, kg·m or kg·m².  The fields
+    are views of one buffer (for a batch not C-contiguous: use
+    ``np.ascontiguousarray`` where a C layout is needed).  Immutable, and
+    cheap to build (a named tuple: one sample's call is a few µs).
     """
 
     torque: np.ndarray
@@ -366,6 +366,10 @@ class InverseDynamics:
     def __init__(self, chain: SerialChain, compiled: bool | None = None) -> None:
         self.chain = chain
         self._kernels = _trace_breakdown(chain, compiled)
+        self._shape = (chain.dof,)
+        kernels = self._kernels.compiled
+        self._compiled_single = kernels.single if kernels is not None else None
+        self._compiled_flat = kernels.flat if kernels is not None else None
 
     @property
     def compiled(self) -> bool:
@@ -399,6 +403,15 @@ class InverseDynamics:
         chunk the cost of fresh memory (its page faults); the returned fields
         are views of it, valid until it is used again.
         """
+        single = self._compiled_single
+        if single is not None and out is None:
+            # The common live case, cheaply: three C-ordered float64 vectors (numba
+            # raises TypeError for any other array or an array-like).
+            try:
+                if q.shape == qd.shape == qdd.shape == self._shape:
+                    return self._unpack(single(q, qd, qdd))
+            except (AttributeError, TypeError):
+                pass
         n = self.chain.dof
         q, qd, qdd = (np.asarray(x, dtype=float) for x in (q, qd, qdd))
         if not q.shape == qd.shape == qdd.shape or q.ndim not in (1, 2) or q.shape[-1] != n:
@@ -426,13 +439,29 @@ class InverseDynamics:
         vectors = out[:, :5 * n].reshape(count, 5, n).transpose(1, 0, 2)
         return Dynamics(*vectors, mass_matrix=out[:, 5 * n:].reshape(count, n, n))
 
-    def _single(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> Dynamics:
+    def values(self, q: Sequence[float], qd: Sequence[float], qdd: Sequence[float]) -> list[float]:
+        """
+        One sample's outputs as floats, for callers that work on lists (the live pipeline).
+
+        ``q``, ``qd``, ``qdd``: n floats each (units as in ``__call__``);
+        returns τ, inertia, Coriolis, gravity and friction terms (n each),
+        then B row-major (n²): the fields of :class:`Dynamics` in order.
+        """
+        if self._compiled_flat is not None:
+            return self._compiled_flat(np.array([*q, *qd, *qdd])).tolist()
+        return list(self._kernels.single(*q, *qd, *qdd))
+
+    def _unpack(self, out: np.ndarray) -> Dynamics:
+        """Return one sample's :class:`Dynamics`: views of the kernel's output vector."""
         n = self.chain.dof
-        if self._kernels.compiled is not None:
-            out = self._kernels.compiled.single(np.concatenate((q, qd, qdd)))
-        else:
-            out = np.array(self._kernels.single(*q.tolist(), *qd.tolist(), *qdd.tolist()))
-        return Dynamics(*out[:5 * n].reshape(5, n), mass_matrix=out[5 * n:].reshape(n, n))
+        return Dynamics(out[:n], out[n:2 * n], out[2 * n:3 * n], out[3 * n:4 * n],
+                        out[4 * n:5 * n], out[5 * n:].reshape(n, n))
+
+    def _single(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> Dynamics:
+        if self._compiled_single is not None:
+            return self._unpack(self._compiled_single(*map(np.ascontiguousarray, (q, qd, qdd))))
+        return self._unpack(np.array(self._kernels.single(*q.tolist(), *qd.tolist(),
+                                                          *qdd.tolist())))
 
     def _numpy_batch(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
         # The numpy kernels compute one row per output over a chunk of samples.
