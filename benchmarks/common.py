@@ -188,32 +188,39 @@ sys.path.insert(0, {root!r})
 sys.path.insert(0, {test!r})
 import prr_dynamics_ros.tools.process_bag  # what the node and process_bag import (scipy too)
 {load}
+model.inverse_dynamics(*[[0.1] * model.dof] * 3)  # the first output
 print(time.perf_counter() - start, model._dynamics.compiled)
 """
 
 
-def startup(load: str, label: str) -> None:
+def startup(load: str, label: str, runs: int = 5) -> None:
     """
     Print what a fresh process spends to import process_bag and load a robot.
 
     With the numpy kernels, then compiled on an empty cache directory of its
-    own (the first start compiles) and once more (the second start loads the
-    machine code from the cache).  ``load``: Python statements that set ``model``.
+    own (the first start compiles) and again from that cache (later starts
+    load the machine code): ``runs`` times each, numpy and cached starts
+    interleaved, and their medians.  ``load``: Python statements that set ``model``.
     """
     import subprocess
     import tempfile
 
     code = STARTUP_CHILD.format(root=str(ROOT), test=str(ROOT / 'test'), load=load)
+
+    def start(setting: str, env: dict) -> float:
+        out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                             check=True, env=dict(env, PRR_DYNAMICS_COMPILE=setting)).stdout
+        return float(out.split()[0])
+
     with tempfile.TemporaryDirectory() as cache:
         env = dict(os.environ, PRR_DYNAMICS_CACHE_DIR=cache)
-        times = {}
-        for name, setting in (('numpy kernels', '0'), ('first start, compiling', '1'),
-                              ('second start, from the cache', '1')):
-            out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
-                                 check=True, env=dict(env, PRR_DYNAMICS_COMPILE=setting)).stdout
-            times[name] = float(out.split()[0])
-    base = times['numpy kernels']
-    print(f'  import process_bag + {label} in a fresh process: ' + ', '.join(
-        f'{name} {seconds:.2f} s' for name, seconds in times.items())
-        + f'; the cache adds {times["second start, from the cache"] - base:+.2f} s to the '
-        f'numpy start  (target <= 0.5 s)')
+        first = start('1', env)
+        numpy_starts, cached_starts = [], []
+        for _ in range(runs):
+            numpy_starts.append(start('0', env))
+            cached_starts.append(start('1', env))
+    base, cached = statistics.median(numpy_starts), statistics.median(cached_starts)
+    print(f'  import process_bag + {label} in a fresh process (median of {runs}, interleaved): '
+          f'numpy kernels {base:.2f} s; first start, compiling {first:.2f} s; later starts, '
+          f'from the cache {cached:.2f} s (min {min(cached_starts):.2f}, max '
+          f'{max(cached_starts):.2f}): the cache adds {cached - base:+.2f} s  (target <= 0.5 s)')

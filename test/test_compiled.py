@@ -6,6 +6,7 @@ The suite runs the Python/numpy kernels by default (conftest sets
 session's kernel cache, so that each robot compiles once per run.
 """
 
+import math
 import os
 import subprocess
 import sys
@@ -284,3 +285,31 @@ def test_one_sample_from_any_array_like_and_as_values(compiled_):
     np.testing.assert_array_equal(values, np.concatenate([np.ravel(f) for f in expected]))
     with pytest.raises(ValueError, match='shape'):
         dynamics(q[:6], qd[:6], qdd[:6])
+
+
+def kalman_run(setting: str, monkeypatch, measured: bool) -> list:
+    from prr_dynamics_ros.core import live
+
+    monkeypatch.setenv(compiled.COMPILE_ENV, setting)
+    estimator = live.FloatKalman([1e-4, 2e-5, 1e-6], [0.01, 0.02, 0.03], [1e4, 1e3, 1e5])
+    assert (estimator._step is not None) == (setting == '1')
+    rng = np.random.default_rng(6)
+    stamps = np.cumsum(rng.integers(900_000, 1_100_000, 3000))
+    stamps[1500:] += 10**8  # a long step: the state re-seeds
+    stamps[2000:] += np.arange(1000) * 400_000  # the period drifts: new gains
+    results = []
+    for stamp in stamps:
+        t = int(stamp) * 1e-9
+        q = [math.sin(t), math.cos(2 * t), 0.1 * t]
+        qd = [math.cos(t), -2 * math.sin(2 * t), 0.1] if measured else None
+        results.append(estimator.update(int(stamp), q, qd))
+    return results
+
+
+@pytest.mark.parametrize('measured', [True, False])
+def test_compiled_kalman_step_equals_the_python_loop(monkeypatch, measured):
+    fast = kalman_run('1', monkeypatch, measured)
+    slow = kalman_run('0', monkeypatch, measured)
+    assert sum(r is not None for r in fast) > 2900
+    assert fast == slow  # to the bit, None (warm-up) alike
+    assert all(type(v) is float for r in fast if r is not None for part in r for v in part)

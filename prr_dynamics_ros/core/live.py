@@ -30,6 +30,7 @@ from typing import Sequence
 
 import numpy as np
 
+from . import compiled
 from .estimation import encoder_resolution, per_joint, VELOCITY_NOISE
 # The live defaults live in .estimation (the node settings import them from there).
 from .estimation import DEFAULT_ESTIMATOR, LIVE_METHODS, SNAP_NOISE, STAMP_JITTER  # noqa: F401
@@ -138,7 +139,9 @@ class FloatKalman:
     from that sample instead (no warm-up, no output lost).  It starts
     from the finite-difference estimate (:class:`FloatBackwardDifference`),
     so the warm-up is that of ``finite_difference``.  Python floats, one
-    sample at a time.
+    sample at a time; the step over all joints runs compiled
+    (:func:`.compiled.kalman_step`, the same results to the bit) where the
+    dynamics kernels are.
     """
 
     DRIFT = 0.25
@@ -154,6 +157,8 @@ class FloatKalman:
         self._velocity = FloatBackwardDifference()
         self._acceleration = FloatBackwardDifference()
         self._gains: dict[bool, list[tuple[float, ...]]] = {}
+        self._gain_arrays: dict[bool, np.ndarray] = {}
+        self._step = compiled.kalman_step()
         self.period = 0.0
         self.reset()
 
@@ -175,6 +180,7 @@ class FloatKalman:
                                 self.snap_noise[i])
                 gains.append(tuple(v for row in k for v in (row + [0.0])[:2]))
             self._gains[measured] = gains
+            self._gain_arrays[measured] = np.array(gains)
         return self._gains[measured]
 
     def update(self, stamp_ns: int, q: list[float], qd: list[float] | None
@@ -196,6 +202,8 @@ class FloatKalman:
                 self.period, self._gains = period, {}
             self._mean = period
             self._state = [[a, b, c, 0.0] for a, b, c in zip(q, velocity, acceleration)]
+            if self._step is not None:  # the compiled step's state: rows of an array
+                self._state = np.array(self._state)
             return list(velocity), list(acceleration)
         h = (stamp_ns - self._last) * 1e-9
         self._last = stamp_ns
@@ -203,11 +211,17 @@ class FloatKalman:
             # re-seed at this sample: q (and q̇) as measured, q̈ held, no jerk; no warm-up
             for i, x in enumerate(state):
                 x[0], x[1], x[3] = q[i], qd[i] if qd is not None else x[1] + h * x[2], 0.0
-            return [x[1] for x in state], [x[2] for x in state]
+            return [float(x[1]) for x in state], [float(x[2]) for x in state]
         self._mean += 0.01 * (h - self._mean)
         if abs(self._mean / self.period - 1.0) > self.DRIFT:
             self.period, self._gains = self._mean, {}
         gains = self._gain(qd is not None)
+        if self._step is not None:
+            n = len(q)
+            out = self._step(state, self._gain_arrays[qd is not None],
+                             np.array([*q, *qd] if qd is not None else q), h, qd is not None)
+            out = out.tolist()
+            return out[:n], out[n:]
         h2 = 0.5 * h * h
         h3 = h * h2 / 3.0
         velocity, acceleration = [], []
