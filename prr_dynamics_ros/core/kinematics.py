@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike
+from typing import Callable
 
 from .chain import SerialChain
 
@@ -127,3 +128,42 @@ def wrench_torque(chain: SerialChain, q: ArrayLike, force: ArrayLike, moment: Ar
                              np.einsum('kij,kj->ki', rotation, mu)], axis=1)
     tau = np.einsum('kri,kr->ki', geometric_jacobian(chain, batch, link), wrench)
     return tau[0] if single else tau
+
+
+def tip_jacobian_kernel(chain: SerialChain) -> Callable[..., tuple]:
+    """
+    Return a function of the n joint positions (floats) giving the tip's local Jacobian.
+
+    The geometric Jacobian of the origin of link n in link n's frame (as
+    :func:`geometric_jacobian` rotated into that frame, Pinocchio's LOCAL),
+    traced once (:mod:`.tracing`) into straight-line float code, so that one
+    sample (the live contact wrench) costs tens of µs instead of hundreds in
+    the batch code.  It returns the 6n entries row-major (rows [linear;
+    angular], m/s and rad/s per unit joint velocity).  Recursion from the tip
+    to the base in the frames of :func:`.rnea._joint_geometry`: r_{i−1} =
+    p_i + R_i r_i, O_i → O_n, and R_n^{i−1} = R_i R_n^i.
+    """
+    from . import tracing
+    from .rnea import _apply, _apply_t, _cross, _joint_geometry, _plus, IDENTITY, ZERO
+
+    trace = tracing.Trace()
+    n = chain.dof
+    q = trace.inputs('q', n)
+    columns = [None] * n
+    r, to_tip = ZERO, IDENTITY  # O_i → O_n in frame i; R_n^i
+    for i in reversed(range(n)):
+        rot, z, offset, p = _joint_geometry(chain.joints[i], q[i])
+        if chain.joints[i].type == 'revolute':
+            linear, angular = _cross(z, _plus(offset, r)), z
+        else:
+            linear, angular = z, ZERO
+        columns[i] = (*_apply_t(to_tip, linear), *_apply_t(to_tip, angular))
+        r, to_tip = _plus(p, _apply(rot, r)), tuple(
+            tuple(_dot3(rot[a], tuple(to_tip[k][b] for k in range(3))) for b in range(3))
+            for a in range(3))
+    outputs = [columns[i][row] for row in range(6) for i in range(n)]
+    return tracing.compile_function(trace, q, outputs, batch=False)
+
+
+def _dot3(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]

@@ -248,6 +248,7 @@ class RobotModel:
     def __init__(self, chain: SerialChain, tip_link: str | None = None) -> None:
         self.chain = chain
         self._dynamics = InverseDynamics(chain)
+        self._tip_jacobian = None  # kinematics.tip_jacobian_kernel, traced at its first use
         #: Name of the last link (the frame of the tip wrench): the URDF's tip link,
         #: ``link<n>`` for the PRR (as in urdf/prr.urdf).
         self.tip_link = tip_link or f'link{chain.dof}'
@@ -287,8 +288,14 @@ class RobotModel:
         Pinocchio's LOCAL_WORLD_ALIGNED) or of the link frame (``'local'``,
         Pinocchio's LOCAL).  :func:`.kinematics.geometric_jacobian`.
         """
-        from .kinematics import geometric_jacobian, joint_frames
+        from .kinematics import geometric_jacobian, joint_frames, tip_jacobian_kernel
 
+        if (frame == 'local' and link in (None, self.dof) and np.shape(q) == (self.dof,)
+                and not np.any(point)):  # one sample at the tip: the traced kernel
+            if self._tip_jacobian is None:
+                self._tip_jacobian = tip_jacobian_kernel(self.chain)
+            values = self._tip_jacobian(*np.asarray(q, dtype=float).tolist())
+            return np.array(values).reshape(6, self.dof)
         jacobian = geometric_jacobian(self.chain, q, link, point)
         if frame == 'world':
             return jacobian
