@@ -335,8 +335,6 @@ class LivePipeline:
             raise ValueError(f'estimator must be one of {", ".join(LIVE_METHODS)}, '
                              f'got {estimator!r}')
         self.model = model
-        self._values = model.dynamics_values
-        self._dof = model.dof
         self.joint_names = list(model.joint_names)
         self.max_gap_ns = max_gap * 1e9
         self.estimator = estimator
@@ -469,8 +467,9 @@ class LivePipeline:
                 self.warming += 1
                 return None
         # τ and its terms, n floats each in TERM_NAMES order, then B row-major.
-        values = self._values(q, qd, qdd)
-        n = self._dof
+        model = self.model  # may be replaced between samples (the node's runtime changes)
+        values = model.dynamics_values(q, qd, qdd)
+        n = model.dof
         mass = values[len(TERM_NAMES) * n:]
         if not isfinite(sum(values)) or not all(map(isfinite, qdd)):
             if self._kalman is not None:
