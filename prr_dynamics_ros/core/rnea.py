@@ -328,7 +328,7 @@ def _trace_breakdown(chain: SerialChain, compiled: bool | None) -> _Kernels:
     cor = rnea_recursion(chain, q, qd, zeros, no_gravity)
     mass, grav = composite_dynamics(chain, q, gravity)
     inertia = [_sum(mass[i][j] * qdd[j] for j in range(n)) for i in range(n)]
-    # Friction as InverseDynamics.friction computes it, added to the rest last.
+    # Viscous plus Coulomb friction, damping·q̇ + friction·sign(q̇), added to the rest last.
     friction = [joint.damping * v + (joint.friction * tracing.sign(v) if joint.friction else 0.0)
                 for joint, v in zip(chain.joints, qd)]
     tau = [inertia[i] + cor[i] + grav[i] for i in range(n)]
@@ -441,7 +441,7 @@ class InverseDynamics:
 
     def values(self, q: Sequence[float], qd: Sequence[float], qdd: Sequence[float]) -> list[float]:
         """
-        One sample's outputs as floats, for callers that work on lists (the live pipeline).
+        Return one sample's outputs as floats, for callers of lists (the live pipeline).
 
         ``q``, ``qd``, ``qdd``: n floats each (units as in ``__call__``);
         returns τ, inertia, Coriolis, gravity and friction terms (n each),
