@@ -94,11 +94,22 @@ def one_joint_model():
     return model
 
 
-def time_calls(dynamics, q, qd, qdd) -> float:
-    """Return the wall time [s] of one batch call of ``dynamics``."""
+def time_calls(dynamics, q, qd, qdd, out=None) -> float:
+    """Return the wall time [s] of one batch call of ``dynamics`` (into ``out``, if given)."""
     start = time.perf_counter()
-    dynamics(q, qd, qdd)
+    dynamics(q, qd, qdd, out=out)
     return time.perf_counter() - start
+
+
+def time_threads(dynamics, threads: int, q, qd, qdd, out=None) -> float:
+    """Return :func:`time_calls` with the compiled batch in ``threads`` threads."""
+    from prr_dynamics_ros.core.rnea import THREADS_ENV
+
+    os.environ[THREADS_ENV] = str(threads)
+    try:
+        return time_calls(dynamics, q, qd, qdd, out)
+    finally:
+        del os.environ[THREADS_ENV]
 
 
 def compare(model, pmodel, samples: int, pinocchio_samples: int, repeats: int,
@@ -111,7 +122,7 @@ def compare(model, pmodel, samples: int, pinocchio_samples: int, repeats: int,
     The numpy kernels (``PRR_DYNAMICS_COMPILE=0``'s path) are the in-run baseline of
     the compiled ones; the compiled batch runs in its threads (one per core) and in one.
     """
-    from prr_dynamics_ros.core.rnea import _threads, InverseDynamics, THREADS_ENV
+    from prr_dynamics_ros.core.rnea import _threads, InverseDynamics
 
     fast = model._dynamics
     slow = InverseDynamics(model.chain, compiled=False)
@@ -121,14 +132,19 @@ def compare(model, pmodel, samples: int, pinocchio_samples: int, repeats: int,
     small = one_joint_model()
     small_q = [qk[:1] for qk in q[:count]]
     peak = peak_rate()
-    batch = slow_batch = one_thread = pin_time = small_time = float('inf')
     threads = _threads() if fast.compiled else 1
+    buffer = fast.buffer(samples)
+    # Fresh output arrays (each call allocates, and the kernel's first writes page
+    # them in) and one reused buffer (out=, as a chunked caller does), each in the
+    # batch's threads and in one, interleaved round by round with the baselines.
+    variants = {('fresh output', threads): None, ('reused buffer, out=', threads): buffer}
+    if threads > 1:
+        variants.update({('fresh output', 1): None, ('reused buffer, out=', 1): buffer})
+    best = dict.fromkeys(variants, float('inf'))
+    slow_batch = pin_time = small_time = float('inf')
     for _ in range(repeats):
-        batch = min(batch, time_calls(fast, q, qd, qdd))
-        if threads > 1:
-            os.environ[THREADS_ENV] = '1'
-            one_thread = min(one_thread, time_calls(fast, q, qd, qdd))
-            del os.environ[THREADS_ENV]
+        for key, out in variants.items():
+            best[key] = min(best[key], time_threads(fast, key[1], q, qd, qdd, out))
         slow_batch = min(slow_batch, time_calls(slow, q, qd, qdd))
         pin_time = min(pin_time, time_pinocchio(pmodel, configurations, qd, qdd))
         small_time = min(small_time, time_pinocchio(small, small_q, qd[:, :1], qdd[:, :1]))
@@ -144,17 +160,19 @@ def compare(model, pmodel, samples: int, pinocchio_samples: int, repeats: int,
           f'({1e6 / pin_rate:.3f} µs/sample)')
     print(f'    the same four calls on a one-joint model, about the Python call overhead: '
           f'{1e6 * small_time / count:.3f} µs/sample')
-    rows = [('batch, compiled', batch, threads), ('batch, compiled', one_thread, 1),
-            ('batch, numpy kernels', slow_batch, 1)]
+    rows = [(f'batch, compiled, {kind_}', seconds, used)
+            for (kind_, used), seconds in best.items()]
+    rows.append(('batch, numpy kernels, fresh output', slow_batch, 1))
     for label, seconds, used in rows:
-        if seconds == float('inf'):
-            continue
         rate = samples / seconds
         print(f'  {label} ({used} thread{"s" if used > 1 else ""}, {samples} samples, best of '
               f'{repeats}): {1e6 / rate:.3f} µs/sample, {rate * operations / 1e9:.2f} Gop/s '
               f'= {rate * operations / peak:.2f}x peak; / Pinocchio loop {rate / pin_rate:.1f}x')
-    print(f'  ratio batch compiled / {BASELINE}: {samples / batch / pin_rate:.1f}x  '
-          f'(target >= {targets[1]:g}x); compiled / numpy kernels {slow_batch / batch:.1f}x')
+    batch = best['fresh output', threads]
+    reused = best['reused buffer, out=', threads]
+    print(f'  ratio batch compiled / {BASELINE}: fresh output {samples / batch / pin_rate:.1f}x, '
+          f'reused buffer {samples / reused / pin_rate:.1f}x  (target >= {targets[1]:g}x); '
+          f'compiled / numpy kernels {slow_batch / batch:.1f}x')
     median, slow_median = statistics.median(single), statistics.median(slow_single)
     print(f'  single-sample inverse_dynamics, compiled: median {median * 1e6:.1f} µs, '
           f'p99 {np.percentile(single, 99) * 1e6:.1f} µs  (target median <= {targets[0]:g} µs)')
@@ -170,32 +188,39 @@ sys.path.insert(0, {root!r})
 sys.path.insert(0, {test!r})
 import prr_dynamics_ros.tools.process_bag  # what the node and process_bag import (scipy too)
 {load}
+model.inverse_dynamics(*[[0.1] * model.dof] * 3)  # the first output
 print(time.perf_counter() - start, model._dynamics.compiled)
 """
 
 
-def startup(load: str, label: str) -> None:
+def startup(load: str, label: str, runs: int = 5) -> None:
     """
     Print what a fresh process spends to import process_bag and load a robot.
 
     With the numpy kernels, then compiled on an empty cache directory of its
-    own (the first start compiles) and once more (the second start loads the
-    machine code from the cache).  ``load``: Python statements that set ``model``.
+    own (the first start compiles) and again from that cache (later starts
+    load the machine code): ``runs`` times each, numpy and cached starts
+    interleaved, and their medians.  ``load``: Python statements that set ``model``.
     """
     import subprocess
     import tempfile
 
     code = STARTUP_CHILD.format(root=str(ROOT), test=str(ROOT / 'test'), load=load)
+
+    def start(setting: str, env: dict) -> float:
+        out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                             check=True, env=dict(env, PRR_DYNAMICS_COMPILE=setting)).stdout
+        return float(out.split()[0])
+
     with tempfile.TemporaryDirectory() as cache:
         env = dict(os.environ, PRR_DYNAMICS_CACHE_DIR=cache)
-        times = {}
-        for name, setting in (('numpy kernels', '0'), ('first start, compiling', '1'),
-                              ('second start, from the cache', '1')):
-            out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
-                                 check=True, env=dict(env, PRR_DYNAMICS_COMPILE=setting)).stdout
-            times[name] = float(out.split()[0])
-    base = times['numpy kernels']
-    print(f'  import process_bag + {label} in a fresh process: ' + ', '.join(
-        f'{name} {seconds:.2f} s' for name, seconds in times.items())
-        + f'; the cache adds {times["second start, from the cache"] - base:+.2f} s to the '
-        f'numpy start  (target <= 0.5 s)')
+        first = start('1', env)
+        numpy_starts, cached_starts = [], []
+        for _ in range(runs):
+            numpy_starts.append(start('0', env))
+            cached_starts.append(start('1', env))
+    base, cached = statistics.median(numpy_starts), statistics.median(cached_starts)
+    print(f'  import process_bag + {label} in a fresh process (median of {runs}, interleaved): '
+          f'numpy kernels {base:.2f} s; first start, compiling {first:.2f} s; later starts, '
+          f'from the cache {cached:.2f} s (min {min(cached_starts):.2f}, max '
+          f'{max(cached_starts):.2f}): the cache adds {cached - base:+.2f} s  (target <= 0.5 s)')
