@@ -16,9 +16,16 @@ sensor noise of the real-data issue (:func:`mujoco_truth.measure`, case
   (Kalman estimator), with each method.
 
 Per method: the RMS error of τ_ext over the whole run as a fraction of the
-push's peak joint torque (per joint), the collision flag's detection delay
-and false flags with thresholds at 3× the noise-only τ_ext RMS (from a
-second run without a push), and the tip force error during the push.  A
+push's peak joint torque (per joint), the tip force error during the push,
+and the collision flag of :class:`CollisionDetector` (the node's and
+process_bag's, default settings) with per-joint thresholds at 3× the RMS of
+τ_ext in a second run without a push (the same trajectory, another noise
+realisation), over the samples after the detector's settle time.  Per joint
+and for the flag: its false flags (onsets outside the push, in the pushed and
+in the noise-only run), the detection delay (onset − push start; negative:
+before the push, which the zero-phase offline q̈ anticipates), and when the
+flag clears after the push.  For contrast, the samples the bare per-sample
+test |τ_ext| > threshold (:func:`collisions`) flags outside the push.  A
 third run adds viscous and Coulomb friction to the arm (in the applied
 torque, the controller unaware; the effort is the motor torque), from which
 ``identify_friction`` must recover them.
@@ -43,8 +50,10 @@ from bag_tools import joint_state, serialize, write_bag  # noqa: E402
 import mujoco_truth as truth  # noqa: E402
 from prr_dynamics_ros.core import live  # noqa: E402
 from prr_dynamics_ros.core.estimation import encoder_resolution, estimate_derivatives  # noqa
-from prr_dynamics_ros.core.external import (collisions, ExternalTorqueStage,  # noqa: E402
-                                            ExternalTorqueStream)
+from prr_dynamics_ros.core.external import (COLLISION_DURATION, COLLISION_SETTLE,  # noqa
+                                            CollisionDetector, collisions,
+                                            ExternalTorqueStage, ExternalTorqueStream,
+                                            OFFLINE_COLLISION_DURATION)
 from prr_dynamics_ros.core.kinematics import joint_frames  # noqa: E402
 from prr_dynamics_ros.core.model import load_robot  # noqa: E402
 from prr_dynamics_ros.tools import identify_friction  # noqa: E402
@@ -147,6 +156,50 @@ def online(model, sensors, effort, method, thresholds=()):
     return tau, flags, force, cost
 
 
+def onsets(flags: np.ndarray) -> np.ndarray:
+    """Indices where ``flags`` (N,) bool rises (the first sample too, if set)."""
+    return np.flatnonzero(flags & ~np.concatenate([[False], flags[:-1]]))
+
+
+def collision_figures(ts, stamps, estimate, flags, thresholds, push, quiet, duration):
+    """
+    The flag's and each joint's false flags, delay and clearing, as a dict of rows.
+
+    ``ts`` [s] and ``stamps`` [ns] of the pushed run's samples, ``estimate``
+    its τ_ext, ``flags`` its collision flag; ``quiet`` = (stamps, τ_ext) of
+    the noise-only run; ``duration`` the detector's persistence [s].  An
+    onset in [push start − 0.1 s, push end) is the detection (the first
+    one), any other a false flag.
+    """
+    def summary(flags, quiet_flags):
+        rises = onsets(flags)
+        near = (ts[rises] >= push[0] - 0.1) & (ts[rises] < push[1])
+        delay = (ts[rises[near][0]] - push[0]) * 1e3 if near.any() else float('nan')
+        after = np.flatnonzero(~flags & (ts >= push[1]))
+        clear = (ts[after[0]] - push[1]) * 1e3 if len(after) else float('nan')
+        return {'false': int(np.count_nonzero(~near)), 'quiet_false': len(onsets(quiet_flags)),
+                'delay': delay, 'clear': clear}
+
+    ok = np.isfinite(estimate).all(1)
+    quiet_ok = np.isfinite(quiet[1]).all(1)
+    rows = {}
+    for j in range(estimate.shape[1]):
+        alone = np.where(np.arange(len(thresholds)) == j, thresholds, 0.0)
+        mine = np.zeros(len(ts), bool)
+        mine[ok] = CollisionDetector(alone, len(alone), duration=duration).push(
+            stamps[ok], estimate[ok])
+        theirs = CollisionDetector(alone, len(alone), duration=duration).push(
+            quiet[0][quiet_ok], quiet[1][quiet_ok])
+        rows[j] = summary(mine, theirs)
+    theirs = CollisionDetector(thresholds, len(thresholds), duration=duration).push(
+        quiet[0][quiet_ok], quiet[1][quiet_ok])
+    rows['flag'] = summary(flags, theirs)
+    outside = (ts > COLLISION_SETTLE) & ((ts < push[0]) | (ts > push[1] + 0.1))
+    bare = collisions(np.nan_to_num(estimate), thresholds) & outside
+    rows['flag']['bare'] = int(np.count_nonzero(bare))
+    return rows
+
+
 def main() -> int:
     """Run the benchmark and print its tables."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[1])
@@ -160,41 +213,62 @@ def main() -> int:
     print(f'simulated 2 runs of {args.duration:g} s in {time.perf_counter() - began:.1f} s; '
           f'push {FORCE.tolist()} N on {TIP} during {push[0]:g}-{push[1]:g} s')
     sensors, effort = stream(t, q, qd, tau)
-    quiet_sensors, quiet_effort = stream(*quiet_run[:4])
+    quiet_sensors, quiet_effort = stream(*quiet_run[:4], seed=2)
     truth_ext = ext[sensors.rows]
     ts = t[sensors.rows]
+    quiet_ts = quiet_run[0][quiet_sensors.rows]
     peak = np.abs(truth_ext).max()
     during = (ts > push[0] + 0.05) & (ts < push[1] - 0.05)
-    outside = (ts < push[0]) | (ts > push[1] + 0.1)
     print(f'peak |τ_ext| of the push: {peak:.2f} N·m (per joint '
           f'{np.abs(truth_ext).max(0).round(2).tolist()})')
-    print(f'\n{"path":<8}{"method":<10}{"τ_ext RMS err / peak, per joint":<44}{"max":>6}'
-          f'{"delay ms":>10}{"false":>7}{"force err":>11}{"µs/sample":>11}')
+    detector = CollisionDetector([], model.dof)
+    print(f'collision detector: low-pass {detector.filter * 1e3:g} ms, raised after '
+          f'{detector.duration * 1e3:g} ms (live; offline {OFFLINE_COLLISION_DURATION * 1e3:g}'
+          ' ms) over a threshold, cleared after '
+          f'{detector.hold * 1e3:g} ms under all, armed {COLLISION_SETTLE:g} s after the start; '
+          'thresholds 3x the noise-only run\'s τ_ext RMS per joint')
+    summary = []
     for path in ('offline', 'live'):
         for method in METHODS:
             if path == 'offline':
+                duration = OFFLINE_COLLISION_DURATION
                 estimate, force = offline(model, sensors, effort, method)
                 noise, _ = offline(model, quiet_sensors, quiet_effort, method)
-                thresholds = 3 * np.sqrt(np.mean(noise[quiet_sensors.stamp_ns > 0] ** 2, 0))
-                flags = collisions(estimate, thresholds)
+                thresholds = 3 * np.sqrt(np.mean(noise[quiet_ts > COLLISION_SETTLE] ** 2, 0))
+                flags = CollisionDetector(thresholds, model.dof, duration=duration).push(
+                    sensors.stamp_ns, estimate)
                 cost = float('nan')
             else:
+                duration = COLLISION_DURATION
                 noise = online(model, quiet_sensors, quiet_effort, method)[0]
-                settled = np.isfinite(noise).all(1) & (quiet_run[0][quiet_sensors.rows] > 0.1)
+                settled = np.isfinite(noise).all(1) & (quiet_ts > COLLISION_SETTLE)
                 thresholds = 3 * np.sqrt(np.mean(noise[settled] ** 2, 0))
                 estimate, flags, force, cost = online(model, sensors, effort, method,
                                                       thresholds.tolist())
             ok = np.isfinite(estimate).all(1)
             error = np.sqrt(np.mean((estimate[ok] - truth_ext[ok]) ** 2, 0)) / peak
-            hits = np.flatnonzero(flags & (ts >= push[0]))
-            delay = (ts[hits[0]] - push[0]) * 1e3 if len(hits) else float('nan')
-            false = int(np.count_nonzero(flags & outside & (ts > 0.1)))
             miss = np.linalg.norm(force[during] - FORCE, axis=1) / np.linalg.norm(FORCE)
-            print(f'{path:<8}{method:<10}{" ".join(f"{e:5.3f}" for e in error):<44}'
-                  f'{error.max():>6.3f}{delay:>10.1f}{false:>7d}{np.nanmean(miss):>10.1%}'
-                  f'{cost:>11.0f}')
-    print('targets: offline ≤ 0.10, live ≤ 0.20 of the peak; delay ≤ 30 ms; no false flag '
-          '(outside the push and 0.1 s after it); force within 10 % (offline)')
+            rows = collision_figures(ts, sensors.stamp_ns, estimate, flags, thresholds, push,
+                                     (quiet_sensors.stamp_ns, noise), duration)
+            print(f'\n{path} {method}: per joint, then the flag (any joint)')
+            print(f'  {"joint":<22}{"threshold":>10}{"RMS err/peak":>14}{"false":>7}'
+                  f'{"false (no push)":>17}{"delay ms":>10}{"clear ms":>10}')
+            for j, name in enumerate(model.joint_names):
+                r = rows[j]
+                print(f'  {name:<22}{thresholds[j]:>10.3g}{error[j]:>14.3f}{r["false"]:>7d}'
+                      f'{r["quiet_false"]:>17d}{r["delay"]:>10.1f}{r["clear"]:>10.1f}')
+            r = rows['flag']
+            print(f'  {"flag":<22}{"":>10}{error.max():>14.3f}{r["false"]:>7d}'
+                  f'{r["quiet_false"]:>17d}{r["delay"]:>10.1f}{r["clear"]:>10.1f}'
+                  f'   (bare per-sample test: {r["bare"]} samples flagged outside the push)')
+            summary.append((path, method, error.max(), r, np.nanmean(miss), cost))
+    print(f'\n{"path":<8}{"method":<10}{"max RMS err/peak":>17}{"delay ms":>10}{"false":>7}'
+          f'{"false (no push)":>17}{"clear ms":>10}{"force err":>11}{"µs/sample":>11}')
+    for path, method, worst, r, miss, cost in summary:
+        print(f'{path:<8}{method:<10}{worst:>17.3f}{r["delay"]:>10.1f}{r["false"]:>7d}'
+              f'{r["quiet_false"]:>17d}{r["clear"]:>10.1f}{miss:>10.1%}{cost:>11.0f}')
+    print('targets: offline ≤ 0.10, live ≤ 0.20 of the peak; |delay| ≤ 30 ms; no false flag '
+          '(an onset outside the push); force within 10 % (offline)')
     t, q, qd, tau, _ = simulate(args.duration, None, True)
     sensors, effort = stream(t, q, qd, tau, seed=7)
     with tempfile.TemporaryDirectory() as directory:

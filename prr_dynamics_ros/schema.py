@@ -139,7 +139,8 @@ BOOL_TYPE = 'std_msgs/msg/Bool'
 EXTERNAL_TORQUE = 'external_torque'
 #: The contact wrench at the tip link that best explains τ_ext (frame_id: the tip link).
 EXTERNAL_WRENCH = 'external_wrench'
-#: Whether a collision threshold is exceeded; published on every change (live only).
+#: The collision flag (core.external.CollisionDetector); published on every change, live and
+#: by process_bag (with collision thresholds given).
 COLLISION = 'collision'
 EFFORT_OUTPUTS: tuple[EffortOutput, ...] = (
     EffortOutput(EXTERNAL_TORQUE, JOINT_STATE_TYPE, 'external τ_ext',
@@ -148,10 +149,12 @@ EFFORT_OUTPUTS: tuple[EffortOutput, ...] = (
                  'the wrench at the tip link origin, in the tip link frame, from τ_ext = Jᵀw '
                  'by damped least squares'),
     EffortOutput(COLLISION, BOOL_TYPE, 'collision',
-                 'true while |τ_ext| exceeds a joint\'s threshold; on every change'),
+                 'true from when a joint\'s filtered |τ_ext| has exceeded its threshold for '
+                 'collision_duration until every joint has been below for collision_hold; on '
+                 'every change'),
 )
-#: The effort outputs process_bag writes (the collision flag is the live node's).
-OFFLINE_EFFORT_OUTPUTS: tuple[str, ...] = (EXTERNAL_TORQUE, EXTERNAL_WRENCH)
+#: The effort outputs process_bag writes (the collision flag with collision thresholds).
+OFFLINE_EFFORT_OUTPUTS: tuple[str, ...] = (EXTERNAL_TORQUE, EXTERNAL_WRENCH, COLLISION)
 
 
 def effort_types(names: Sequence[str]) -> list[tuple[str, str]]:

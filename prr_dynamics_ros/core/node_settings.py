@@ -14,7 +14,8 @@ from __future__ import annotations
 from typing import Any
 
 from .estimation import DEFAULT_ESTIMATOR, SNAP_NOISE, STAMP_JITTER, VELOCITY_NOISE
-from .external import DEFAULT_METHOD, OBSERVER_GAIN, WRENCH_DAMPING
+from .external import (COLLISION_DURATION, COLLISION_FILTER, COLLISION_HOLD, DEFAULT_METHOD,
+                       OBSERVER_GAIN, WRENCH_DAMPING)
 from ..schema import INPUT_QOS_DEPTH, OUTPUT_QOS_DEPTH
 
 #: Node settings and their defaults (the robot parameters come from the config).
@@ -43,13 +44,19 @@ NODE_SETTINGS: dict[str, Any] = {
     'external_method': DEFAULT_METHOD,  # τ_ext estimator: direct | observer
     'observer_gain': OBSERVER_GAIN,     # 1/s: the momentum observer's bandwidth K_O
     'collision_thresholds': [],   # N·m or N per joint, |τ_ext| above flags a collision ([] = off)
+    'collision_filter': COLLISION_FILTER,      # s: low-pass time constant on τ_ext (0 = off)
+    'collision_duration': COLLISION_DURATION,  # s: a joint above this long raises the flag
+    'collision_hold': COLLISION_HOLD,          # s: every joint below this long clears it
     'wrench_damping': WRENCH_DAMPING,   # λ of the tip wrench's damped least squares
     'robot_description_source': 'parameter',  # parameter, topic (robot_description) or file
     'tool_wrench_timeout': 0.5,   # s: an older ~/tool_wrench stops being applied
 }
 #: The settings of the effort outputs, read at start (they decide which topics exist).
 EFFORT_SETTINGS = ('effort_kind', 'external_method', 'observer_gain', 'collision_thresholds',
-                   'wrench_damping')
+                   'collision_filter', 'collision_duration', 'collision_hold', 'wrench_damping')
+#: The collision detector's timing settings, by keyword of core.external.CollisionDetector.
+COLLISION_TIMING = {'collision_filter': 'filter', 'collision_duration': 'duration',
+                    'collision_hold': 'hold'}
 #: Parameters rclpy declares on every node.
 RCLPY_PARAMETERS: tuple[str, ...] = ('use_sim_time', 'start_type_description_service')
 

@@ -30,9 +30,9 @@ from rosbags.serde import SerdeError
 
 from . import codecs, rosbags_fast
 from .bag_writer import BagWriter, jazzy_typestore, RecordingError, STORAGES
-from ..schema import (Drop, effort_types, INPUT_QOS_DEPTH, JOINT_STATE_TYPE, MASS_MATRIX_DIMS,
-                      OFFLINE_EFFORT_OUTPUTS, OUTPUT_NAMESPACE, OUTPUT_QOS_DEPTH, output_topic,
-                      output_types)
+from ..schema import (COLLISION, Drop, effort_types, INPUT_QOS_DEPTH, JOINT_STATE_TYPE,
+                      MASS_MATRIX_DIMS, OFFLINE_EFFORT_OUTPUTS, OUTPUT_NAMESPACE,
+                      OUTPUT_QOS_DEPTH, output_topic, output_types)
 
 __all__ = ['BagError', 'DynamicsBagWriter', 'JointStateBag', 'JointStateDecoder', 'JointStates',
            'STORAGES', 'check_topic', 'io_path', 'open_reader', 'read_chunks']
@@ -427,6 +427,8 @@ class DynamicsBagWriter:
         self._states: dict[str, codecs.Layout] = {}
         self._namespace = namespace
         self._effort: list[Any] = []
+        self._collision: Any = None
+        self._flag: bool | None = None   # the collision flag last written
         try:
             self._bag = BagWriter(path, storage, fast=fast is not False)
             self._input = self._bag.add_topic(input_topic, JOINT_STATE_TYPE, INPUT_QOS_DEPTH,
@@ -552,7 +554,8 @@ class DynamicsBagWriter:
             if not self._effort:
                 self._effort = [self._bag.add_topic(output_topic(name, self._namespace),
                                                     msgtype, OUTPUT_QOS_DEPTH)
-                                for name, msgtype in effort_types(OFFLINE_EFFORT_OUTPUTS)]
+                                for name, msgtype in effort_types(OFFLINE_EFFORT_OUTPUTS)
+                                if name != COLLISION]
             wrenches = codecs.wrench_layout(tip_link)
             frames = np.array(frame_ids, dtype=object)
             for frame_id in dict.fromkeys(frame_ids):
@@ -564,6 +567,32 @@ class DynamicsBagWriter:
                 forces = wrenches.encode(len(rows), {**header, **{
                     slot: wrench[rows, k] for k, slot in enumerate(codecs.WRENCH_SLOTS)}})
                 self._bag.write_rows(self._effort, log_time[rows], [torque, forces])
+        except RecordingError as error:
+            raise BagError(str(error)) from None
+
+    def write_collision(self, log_time: np.ndarray, flags: np.ndarray) -> None:
+        """
+        Write the collision flag (std_msgs/Bool) where it changes, from M samples' flags.
+
+        ``log_time`` [ns] of each sample's input, ``flags`` (M,) bool; the
+        first sample ever written is a change.  The topic is added then.
+        """
+        if not len(flags):
+            return
+        flags = np.asarray(flags, bool)
+        before = np.concatenate([[not flags[0] if self._flag is None else self._flag],
+                                 flags[:-1]])
+        rows = np.flatnonzero(flags != before)
+        self._flag = bool(flags[-1])
+        if not len(rows):
+            return
+        try:
+            if self._collision is None:
+                (name, msgtype), = effort_types([COLLISION])
+                self._collision = self._bag.add_topic(output_topic(name, self._namespace),
+                                                      msgtype, OUTPUT_QOS_DEPTH)
+            payload = codecs.bool_layout().encode(len(rows), {'data': flags[rows]})
+            self._bag.write_rows([self._collision], log_time[rows], [payload])
         except RecordingError as error:
             raise BagError(str(error)) from None
 

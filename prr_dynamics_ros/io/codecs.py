@@ -39,7 +39,7 @@ from typing import Any, Mapping, Sequence, Union
 
 import numpy as np
 
-from ..schema import JOINT_STATE_TYPE, MASS_MATRIX_TYPE, WRENCH_STAMPED_TYPE
+from ..schema import BOOL_TYPE, JOINT_STATE_TYPE, MASS_MATRIX_TYPE, WRENCH_STAMPED_TYPE
 
 # ------------------------------------------------------------------ descriptions
 
@@ -87,6 +87,7 @@ class Struct:
     fields: tuple[Field, ...]
 
 
+UINT8 = Primitive('B', 1)
 INT32 = Primitive('i', 4)
 UINT32 = Primitive('I', 4)
 FLOAT64 = Primitive('d', 8)
@@ -109,6 +110,8 @@ VECTOR3 = Struct('geometry_msgs/msg/Vector3', tuple(
     Field(axis, FLOAT64, varies=True) for axis in 'xyz'))
 WRENCH = Struct('geometry_msgs/msg/Wrench', (Field('force', VECTOR3), Field('torque', VECTOR3)))
 WRENCH_STAMPED = Struct(WRENCH_STAMPED_TYPE, (Field('header', HEADER), Field('wrench', WRENCH)))
+#: std_msgs/msg/Bool (``data``: 0 or 1; the collision flag).
+BOOL = Struct(BOOL_TYPE, (Field('data', UINT8, varies=True),))
 #: The six slots of a wrench, in order [f; μ].
 WRENCH_SLOTS = tuple(f'wrench.{part}.{axis}' for part in ('force', 'torque') for axis in 'xyz')
 
@@ -205,7 +208,7 @@ class Layout:
 
     def dtype(self, itemsize: int | None = None) -> np.dtype:
         """Return the numpy structured dtype of the slots, over rows of ``itemsize`` bytes."""
-        dtypes = {'i': 'i4', 'I': 'u4', 'd': 'f8'}
+        dtypes = {'B': 'u1', 'i': 'i4', 'I': 'u4', 'd': 'f8'}
         names = list(self.slots)
         formats = [self.endian + dtypes[s.code] if s.scalar else
                    (self.endian + dtypes[s.code], (s.count,)) for s in self.slots.values()]
@@ -434,6 +437,11 @@ def joint_state_layout(frame_id: str, names: Sequence[str], position: int, veloc
 def wrench_layout(frame_id: str) -> Layout:
     """Return the layout of a WrenchStamped with ``frame_id``."""
     return lay_out(WRENCH_STAMPED, {'header': {'frame_id': frame_id}})
+
+
+def bool_layout() -> Layout:
+    """Return the layout of a std_msgs/Bool."""
+    return lay_out(BOOL, {})
 
 
 def matrix_layout(n: int, dims: Sequence[str]) -> Layout:

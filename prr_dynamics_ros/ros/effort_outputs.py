@@ -5,8 +5,10 @@ They are ``~/external_torque``, ``~/external_wrench`` and ``~/collision``.
 
 Built from the node settings of :data:`..core.node_settings.NODE_SETTINGS`
 (``effort_kind``, ``external_method``, ``observer_gain``,
-``collision_thresholds``, ``wrench_damping``); the computation is
-:class:`~..core.external.ExternalTorqueStage`, run inside the live
+``collision_thresholds``, ``collision_filter``, ``collision_duration``,
+``collision_hold``, ``wrench_damping``); the computation is
+:class:`~..core.external.ExternalTorqueStage` (the flag:
+:class:`~..core.external.CollisionDetector`), run inside the live
 pipeline.  Per sample with efforts, :meth:`EffortOutputs.publish` publishes
 τ_ext (a JointState like the terms) and the tip wrench (WrenchStamped,
 ``frame_id`` = the tip link), and on every change of the collision flag a
@@ -28,6 +30,7 @@ from sensor_msgs.msg import JointState
 from .. import schema
 from ..core import external, model as robot
 from ..core.external import ExternalTorqueStage
+from ..core.node_settings import COLLISION_TIMING
 from ..io.bag_writer import BagWriter
 from ..io.messages import OutputEncoder, WrenchEncoder
 
@@ -47,14 +50,16 @@ def effort_stage(values: dict[str, Any], model: robot.RobotModel) -> ExternalTor
                                 f'{", ".join(external.EXTERNAL_METHODS)}, got {method!r}')
     gain = robot.at_least('observer_gain', values['observer_gain'], 0.0, strict=True)
     damping = robot.at_least('wrench_damping', values['wrench_damping'], 0.0, strict=False)
+    timing = {keyword: values[name] for name, keyword in COLLISION_TIMING.items()}
     try:
         thresholds = external.collision_thresholds(values['collision_thresholds'] or [],
                                                    model.dof)
+        external.CollisionDetector([], model.dof, **timing)   # checks the timing settings
     except (ValueError, TypeError) as error:
         raise robot.ConfigError(str(error)) from None
     if kind == 'ignore':
         return None
-    return ExternalTorqueStage(model, kind, method, gain, thresholds, damping)
+    return ExternalTorqueStage(model, kind, method, gain, thresholds, damping, **timing)
 
 
 class EffortOutputs:
@@ -111,8 +116,9 @@ class EffortOutputs:
             names = stage.model.joint_names
             if stage.colliding:
                 self.collisions += 1
+                filtered = stage.detector.filtered
                 self.warn('collision at ' + ', '.join(
-                    f'{names[i]} (|τ_ext| {abs(tau[i]):.3g} > {stage.thresholds[i]:.3g})'
+                    f'{names[i]} (|τ_ext| {abs(filtered[i]):.3g} > {stage.thresholds[i]:.3g})'
                     for i in stage.over) + f' at stamp {sec}.{nanosec:09d} s')
             else:
                 self.node.get_logger().info(f'collision cleared at stamp {sec}.{nanosec:09d} s')

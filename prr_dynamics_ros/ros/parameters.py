@@ -106,6 +106,12 @@ DESCRIPTIONS: dict[str, tuple[str, str, Any, Any]] = {
     'observer_gain': ('momentum observer gain K_O (read at start)', '1/s', 0.0, _INF),
     'collision_thresholds': ('|τ_ext| per joint above which ~/collision is set ([] = off; '
                              'read at start)', 'N or N·m', None, None),
+    'collision_filter': ('time constant of the first-order low-pass on τ_ext before the '
+                         'collision thresholds (0 = off; read at start)', 's', 0.0, _INF),
+    'collision_duration': ('a joint above its threshold this long raises ~/collision (read at '
+                           'start)', 's', 0.0, _INF),
+    'collision_hold': ('every joint at or below its threshold this long clears ~/collision '
+                       '(read at start)', 's', 0.0, _INF),
     'wrench_damping': ("damping λ of the tip wrench's least squares (read at start)", '',
                        0.0, _INF),
 }

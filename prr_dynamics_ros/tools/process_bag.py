@@ -41,8 +41,10 @@ from ..io.sinks import SampleSink
 from .cli import add_robot_arguments, report_error, robot_from_arguments
 from ..core.estimation import (ChunkedDerivatives, encoder_resolution, MAX_GAP,
                                OFFLINE_METHODS, VELOCITY_NOISE)
-from ..core.external import (EFFORT_KINDS, EXTERNAL_METHODS, ExternalTorqueStream,
-                             OBSERVER_GAIN, OFFLINE_METHOD)
+from ..core.external import (COLLISION_DURATION, COLLISION_FILTER, COLLISION_HOLD,
+                             CollisionDetector,
+                             EFFORT_KINDS, EXTERNAL_METHODS, ExternalTorqueStream,
+                             OBSERVER_GAIN, OFFLINE_COLLISION_DURATION, OFFLINE_METHOD)
 from ..core.model import ConfigError, RobotModel
 from ..core.rnea import Dynamics
 from ..schema import (Drop, JOINT_STATES_BAG, MASS_MATRIX, OFFLINE_EFFORT_OUTPUTS,
@@ -89,6 +91,8 @@ class Summary:
     io: str = ''
     #: Samples with efforts, whose external torque was written.
     external: int = 0
+    #: Collisions flagged (rising edges of the collision flag), with collision thresholds.
+    collisions: int | None = None
 
     def line(self, output: Path, storage: str) -> str:
         """Return the one-line summary printed at the end."""
@@ -102,6 +106,8 @@ class Summary:
             text += f'; velocities estimated from positions for {self.estimated_velocity}'
         if self.external:
             text += f'; external torque for {self.external}'
+        if self.collisions is not None:
+            text += f', {self.collisions} collisions flagged'
         return text + f'; bags: {self.io}'
 
 
@@ -139,6 +145,10 @@ def process(source: str | Path, output: str | Path, model: RobotModel, *,
             velocity_noise: float | Sequence[float] = VELOCITY_NOISE,
             effort_kind: str = 'total', external_method: str = OFFLINE_METHOD,
             observer_gain: float = OBSERVER_GAIN,
+            collision_thresholds: Sequence[float] = (),
+            collision_filter: float = COLLISION_FILTER,
+            collision_duration: float = OFFLINE_COLLISION_DURATION,
+            collision_hold: float = COLLISION_HOLD,
             sinks: Sequence[SampleSink] = ()) -> Summary:
     """
     Compute the dynamics of ``topic`` in bag ``source`` and write bag ``output``.
@@ -155,8 +165,12 @@ def process(source: str | Path, output: str | Path, model: RobotModel, *,
     m/s) go to :class:`..core.estimation.ChunkedDerivatives` (a bad one raises
     ``ValueError``).  When the messages carry efforts (``effort_kind`` not
     ``ignore``), ``external_torque`` and ``external_wrench`` are written too,
-    by ``external_method`` (:class:`~..core.external.ExternalTorqueStream`).
-    Raises :class:`BagError` for a bad input or fewer than 3 usable samples.
+    by ``external_method`` (:class:`~..core.external.ExternalTorqueStream`),
+    and with ``collision_thresholds`` (per joint, N or N·m) the collision flag
+    on every change, by the node's detector
+    (:class:`~..core.external.CollisionDetector`, ``collision_filter``,
+    ``collision_duration``, ``collision_hold`` [s]; a bad one raises
+    ``ValueError``).  Raises :class:`BagError` for a bad input or fewer than 3 usable samples.
     """
     began = time.perf_counter()
     summary = Summary()
@@ -170,6 +184,11 @@ def process(source: str | Path, output: str | Path, model: RobotModel, *,
     with JointStateBag(source, topic, fast=fast) as bag:
         stream = None if effort_kind == 'ignore' else ExternalTorqueStream(
             model, effort_kind, external_method, observer_gain)
+        detector = CollisionDetector(collision_thresholds, dof, collision_filter,
+                                     collision_duration, collision_hold, max_gap=max_gap) \
+            if stream is not None and len(collision_thresholds) else None
+        if detector is not None:
+            summary.collisions = 0
         decoder = bag.decoder(model.joint_names, effort=stream is not None)
         writer = DynamicsBagWriter(output, model.joint_names, terms, topic, bag.qos, storage,
                                    namespace=namespace, fast=fast)
@@ -215,6 +234,12 @@ def process(source: str | Path, output: str | Path, model: RobotModel, *,
                                         [decoder.frame_ids[f] for f in states.frame[kept][has]],
                                         q[has], qd[has], tau_ext, wrench, model.tip_link)
                     summary.external += len(tau_ext)
+                    if detector is not None:
+                        was = detector.colliding
+                        flags = detector.push(states.stamp_ns[kept][has], tau_ext)
+                        writer.write_collision(log_time[kept][has], flags)
+                        summary.collisions += int(np.count_nonzero(
+                            np.diff(flags.astype(np.int8), prepend=np.int8(was)) > 0))
                 if len(q):
                     for table in tables:
                         table.write(states.sec[kept], states.nanosec[kept], q, qd, qdd,
@@ -333,6 +358,21 @@ def add_processing_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f'estimator of the external torque (default: {OFFLINE_METHOD})')
     effort.add_argument('--observer-gain', type=float, default=OBSERVER_GAIN, metavar='K',
                         help=f'momentum observer gain, 1/s (default: {OBSERVER_GAIN:g})')
+    effort.add_argument('--collision-thresholds', type=float, nargs='+', metavar='TH',
+                        help='|τ_ext| per joint (N·m or N; 0: joint not watched) above which '
+                             'a collision is flagged: writes NS/collision (std_msgs/Bool) on '
+                             'every change, as the node\'s ~/collision')
+    effort.add_argument('--collision-filter', type=float, default=COLLISION_FILTER,
+                        metavar='S', help='time constant of the low-pass on τ_ext before the '
+                                          'thresholds, s (0: off; default: %(default)g)')
+    effort.add_argument('--collision-duration', type=float,
+                        default=OFFLINE_COLLISION_DURATION, metavar='S',
+                        help='a joint above its threshold this long raises the flag, s '
+                             f'(default: %(default)g; the node\'s: {COLLISION_DURATION:g}, '
+                             'README "Measured effort")')
+    effort.add_argument('--collision-hold', type=float, default=COLLISION_HOLD, metavar='S',
+                        help='every joint below its threshold this long clears it, s '
+                             '(default: %(default)g)')
 
 
 def processing_options(args: argparse.Namespace, dof: int) -> dict:
@@ -342,7 +382,16 @@ def processing_options(args: argparse.Namespace, dof: int) -> dict:
     options = {'estimator': args.estimator, 'max_gap': args.max_gap,
                'position_resolution': args.position_resolution,
                'velocity_noise': args.velocity_noise, 'effort_kind': args.effort_kind,
-               'external_method': args.external_method, 'observer_gain': args.observer_gain}
+               'external_method': args.external_method, 'observer_gain': args.observer_gain,
+               'collision_thresholds': args.collision_thresholds or (),
+               'collision_filter': args.collision_filter,
+               'collision_duration': args.collision_duration,
+               'collision_hold': args.collision_hold}
+    try:
+        CollisionDetector(options['collision_thresholds'], dof, args.collision_filter,
+                          args.collision_duration, args.collision_hold)
+    except ValueError as error:
+        raise ConfigError(str(error).replace('collision_', '--collision-')) from None
     for name in ('position_resolution', 'velocity_noise'):
         values = options[name]
         if values is not None:
