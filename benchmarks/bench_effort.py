@@ -161,13 +161,15 @@ def onsets(flags: np.ndarray) -> np.ndarray:
     return np.flatnonzero(flags & ~np.concatenate([[False], flags[:-1]]))
 
 
-def collision_figures(ts, stamps, estimate, flags, thresholds, push, quiet, duration):
+def collision_figures(ts, stamps, estimate, flags, thresholds, push, quiet, duration,
+                      offline):
     """
     The flag's and each joint's false flags, delay and clearing, as a dict of rows.
 
     ``ts`` [s] and ``stamps`` [ns] of the pushed run's samples, ``estimate``
     its τ_ext, ``flags`` its collision flag; ``quiet`` = (stamps, τ_ext) of
-    the noise-only run; ``duration`` the detector's persistence [s].  An
+    the noise-only run; ``duration`` the detector's persistence [s];
+    ``offline``: the path that knows the recording's end.  An
     onset in [push start − 0.1 s, push end) is the detection (the first
     one), any other a false flag.
     """
@@ -182,17 +184,19 @@ def collision_figures(ts, stamps, estimate, flags, thresholds, push, quiet, dura
 
     ok = np.isfinite(estimate).all(1)
     quiet_ok = np.isfinite(quiet[1]).all(1)
+    # offline, the recording's end is known: its last samples are not armed (as process_bag)
+    end, quiet_end = (stamps[-1], quiet[0][-1]) if offline else (None, None)
     rows = {}
     for j in range(estimate.shape[1]):
         alone = np.where(np.arange(len(thresholds)) == j, thresholds, 0.0)
         mine = np.zeros(len(ts), bool)
         mine[ok] = CollisionDetector(alone, len(alone), duration=duration).push(
-            stamps[ok], estimate[ok])
+            stamps[ok], estimate[ok], end)
         theirs = CollisionDetector(alone, len(alone), duration=duration).push(
-            quiet[0][quiet_ok], quiet[1][quiet_ok])
+            quiet[0][quiet_ok], quiet[1][quiet_ok], quiet_end)
         rows[j] = summary(mine, theirs)
     theirs = CollisionDetector(thresholds, len(thresholds), duration=duration).push(
-        quiet[0][quiet_ok], quiet[1][quiet_ok])
+        quiet[0][quiet_ok], quiet[1][quiet_ok], quiet_end)
     rows['flag'] = summary(flags, theirs)
     outside = (ts > COLLISION_SETTLE) & ((ts < push[0]) | (ts > push[1] + 0.1))
     bare = collisions(np.nan_to_num(estimate), thresholds) & outside
@@ -236,7 +240,7 @@ def main() -> int:
                 noise, _ = offline(model, quiet_sensors, quiet_effort, method)
                 thresholds = 3 * np.sqrt(np.mean(noise[quiet_ts > COLLISION_SETTLE] ** 2, 0))
                 flags = CollisionDetector(thresholds, model.dof, duration=duration).push(
-                    sensors.stamp_ns, estimate)
+                    sensors.stamp_ns, estimate, end_ns=sensors.stamp_ns[-1])
                 cost = float('nan')
             else:
                 duration = COLLISION_DURATION
@@ -249,7 +253,8 @@ def main() -> int:
             error = np.sqrt(np.mean((estimate[ok] - truth_ext[ok]) ** 2, 0)) / peak
             miss = np.linalg.norm(force[during] - FORCE, axis=1) / np.linalg.norm(FORCE)
             rows = collision_figures(ts, sensors.stamp_ns, estimate, flags, thresholds, push,
-                                     (quiet_sensors.stamp_ns, noise), duration)
+                                     (quiet_sensors.stamp_ns, noise), duration,
+                                     path == 'offline')
             print(f'\n{path} {method}: per joint, then the flag (any joint)')
             print(f'  {"joint":<22}{"threshold":>10}{"RMS err/peak":>14}{"false":>7}'
                   f'{"false (no push)":>17}{"delay ms":>10}{"clear ms":>10}')

@@ -336,19 +336,31 @@ class CollisionDetector:
         self.filtered = list(y)
         return self.colliding
 
-    def push(self, stamp_ns: ArrayLike, tau_ext: ArrayLike) -> np.ndarray:
+    def push(self, stamp_ns: ArrayLike, tau_ext: ArrayLike,
+             end_ns: int | None = None) -> np.ndarray:
         """
         Add M samples (stamps (M,) [ns], increasing; τ_ext (M, n)); return the flags (M,) bool.
 
         Vectorised over the samples; afterwards the state (and :attr:`colliding`,
         :attr:`over`, :attr:`filtered`) is that after the last sample, as if each
-        had gone through :meth:`update`.
+        had gone through :meth:`update`.  ``end_ns``: the stamp of the recording's
+        last sample, given with the chunk that holds it (offline): the last
+        ``settle`` s are not armed either, since the zero-phase offline estimates
+        fit one-sided there, as at the start.
         """
+        return self.push_detailed(stamp_ns, tau_ext, end_ns)[0]
+
+    def push_detailed(self, stamp_ns: ArrayLike, tau_ext: ArrayLike,
+                      end_ns: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """As :meth:`push`; return the flags (M,) and which joints are over (M, n) bool."""
+        self._until = (np.iinfo(np.int64).max if end_ns is None
+                       else int(end_ns) - self._settle_ns)
         stamps = np.asarray(stamp_ns, dtype=np.int64)
         tau = np.asarray(tau_ext, dtype=float).reshape(len(stamps), self.dof)
         flags = np.zeros(len(stamps), bool)
+        over = np.zeros(tau.shape, bool)
         if not len(stamps):
-            return flags
+            return flags, over
         previous = np.concatenate([[stamps[0] if self._last is None else self._last],
                                    stamps[:-1]])
         starts = np.flatnonzero(stamps - previous > self._max_gap_ns).tolist()
@@ -358,11 +370,12 @@ class CollisionDetector:
         for begin, end in zip(edges[:-1], edges[1:]):
             if begin > 0:
                 self.reset()
-            flags[begin:end] = self._stretch(stamps[begin:end], tau[begin:end])
-        return flags
+            flags[begin:end], over[begin:end] = self._stretch(stamps[begin:end],
+                                                              tau[begin:end])
+        return flags, over
 
-    def _stretch(self, stamps: np.ndarray, tau: np.ndarray) -> np.ndarray:
-        """Return the flags of samples without a restart among them (vectorised); update state."""
+    def _stretch(self, stamps: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Return flags and joints over of samples without a restart (vectorised); update state."""
         count = len(stamps)
         fresh = self._last is None
         if fresh:
@@ -377,7 +390,8 @@ class CollisionDetector:
             y = _first_order_lag(np.diff(stamps, prepend=self._last) * 1e-9, tau,
                                  np.array(self._y), self.filter)
         limits = np.array(self._limits)
-        over = (np.abs(y) > limits) & (stamps >= self._armed)[:, None]
+        over = (np.abs(y) > limits) & ((stamps >= self._armed)
+                                       & (stamps <= self._until))[:, None]
         index = np.arange(count)
         # per joint: the stamp from which it has been over (carried from before the chunk)
         last_not = np.maximum.accumulate(np.where(over, -1, index[:, None]), axis=0)
@@ -402,7 +416,7 @@ class CollisionDetector:
         self.colliding = bool(flags[-1])
         self.over = np.flatnonzero(over[-1]).tolist()
         self.filtered = self._y[:]
-        return flags
+        return flags, over
 
 
 def _first_order_lag(dt: np.ndarray, x: np.ndarray, initial: np.ndarray,

@@ -6,7 +6,11 @@ between them (from their cross-correlation; positive: the measurement comes
 later), and each term's share of the torque (its RMS over the sum of the
 terms' RMS).  Printed as a table; ``--json FILE`` writes the figures,
 ``--plot FILE.png`` draws model, measured and their difference
-τ_ext = τ_model − τ_measured per joint.
+τ_ext = τ_model − τ_measured per joint.  With ``--collision-thresholds``,
+the collisions that the node's detector
+(:class:`~..core.external.CollisionDetector`, the offline persistence of
+``process_bag``) flags on that τ_ext: when each starts and ends, the joints
+over their threshold at its onset and each joint's peak |τ_ext| during it.
 
 Exit codes: 0 done, 1 bad or unreadable input, 2 bad usage or config.
 """
@@ -23,6 +27,8 @@ import numpy as np
 
 from .cli import add_robot_arguments, report_error, robot_from_arguments
 from .effort_data import add_effort_bag_arguments, EffortData, load_effort
+from .process_bag import add_collision_arguments, collision_options
+from ..core.external import CollisionDetector
 from ..core.model import ConfigError, RobotModel
 from ..io.bags import BagError
 from ..schema import force_unit, published_terms, TERMS
@@ -58,8 +64,37 @@ def lag(model: np.ndarray, measured: np.ndarray, period: float, reach: int) -> f
     return float((shifts[i] + shift) * period)
 
 
-def compare(data: EffortData, model: RobotModel) -> dict[str, Any]:
-    """Return the per-joint figures of model against measured torque (JSON-ready)."""
+def collision_events(time: np.ndarray, tau_ext: np.ndarray, detector: CollisionDetector,
+                     joint_names: Sequence[str]) -> list[dict[str, Any]]:
+    """
+    Return the collisions ``detector`` flags on τ_ext (N, n) at ``time`` (N,) [s] (JSON-ready).
+
+    Each: ``start_s``, ``end_s`` (the flag's rise and fall; ``None``: still set
+    at the end), ``joints`` over their threshold at the onset, and ``peak``:
+    per joint the largest |τ_ext| while flagged (N or N·m).
+    """
+    stamps = np.round(time * 1e9).astype(np.int64)
+    flags, over = detector.push_detailed(stamps, tau_ext, end_ns=stamps[-1])
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], flags.astype(np.int8), [0]])))
+    events = []
+    for start, stop in zip(edges[::2], edges[1::2]):
+        events.append({
+            'start_s': float(time[start]),
+            'end_s': float(time[stop]) if stop < len(time) else None,
+            'joints': [joint_names[j] for j in np.flatnonzero(over[start])],
+            'peak': {name: float(v) for name, v in
+                     zip(joint_names, np.abs(tau_ext[start:stop]).max(axis=0))}})
+    return events
+
+
+def compare(data: EffortData, model: RobotModel,
+            detector: CollisionDetector | None = None) -> dict[str, Any]:
+    """
+    Return the per-joint figures of model against measured torque (JSON-ready).
+
+    With a ``detector``, ``collisions`` lists what it flags on
+    τ_ext = τ_model − τ_measured (:func:`collision_events`).
+    """
     torque, measured = data.dynamics.torque, data.measured
     difference = torque - measured
     period = float(np.median(np.diff(data.time)))
@@ -80,9 +115,13 @@ def compare(data: EffortData, model: RobotModel) -> dict[str, Any]:
             'peak_measured': float(np.abs(measured[:, j]).max()),
             'share': {t: (v / total if total > 0 else 0.0) for t, v in sizes.items()},
         })
-    return {'samples': int(len(data.time)), 'messages': data.messages,
-            'dropped': dict(data.dropped), 'duration_s': float(data.time[-1]),
-            'joints': joints}
+    report = {'samples': int(len(data.time)), 'messages': data.messages,
+              'dropped': dict(data.dropped), 'duration_s': float(data.time[-1]),
+              'joints': joints}
+    if detector is not None:
+        report['collisions'] = collision_events(data.time, difference, detector,
+                                                model.joint_names)
+    return report
 
 
 def table(report: dict[str, Any]) -> str:
@@ -99,6 +138,13 @@ def table(report: dict[str, Any]) -> str:
     rows.append(f'{report["samples"]} samples with efforts of {report["messages"]} messages, '
                 f'{report["duration_s"]:.2f} s; dropped: {dropped}.  Shares: RMS of each term '
                 'over the sum of the terms\' RMS; lag > 0: the measurement comes later.')
+    if 'collisions' in report:
+        rows.append(f'collisions flagged: {len(report["collisions"])}')
+        for event in report['collisions']:
+            end = 'the end' if event['end_s'] is None else f'{event["end_s"]:.3f} s'
+            rows.append(f'  {event["start_s"]:.3f} s until {end}, at '
+                        + ', '.join(f'{name} (peak |τ_ext| {event["peak"][name]:.3g})'
+                                    for name in event['joints']))
     return '\n'.join(rows)
 
 
@@ -135,6 +181,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--json', type=Path, metavar='FILE', help='write the figures as JSON')
     parser.add_argument('--plot', type=Path, metavar='FILE',
                         help='draw model, measured and difference (.png, .pdf or .svg)')
+    add_collision_arguments(parser.add_argument_group(
+        'collisions on τ_ext (the detector of the node and process_bag)'))
     add_robot_arguments(parser)
     return parser
 
@@ -152,8 +200,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             if target is not None and not target.parent.is_dir():
                 raise BagError(f'{str(target)!r}: directory {str(target.parent)!r} does not '
                                'exist')
+        collision = collision_options(args, model.dof)
+        detector = CollisionDetector(collision['collision_thresholds'], model.dof,
+                                     collision['collision_filter'],
+                                     collision['collision_duration'],
+                                     collision['collision_hold']) \
+            if collision['collision_thresholds'] else None
         data = load_effort(args.bag, args.topic, model, args.effort_kind)
-        report = compare(data, model)
+        report = compare(data, model, detector)
         print(table(report))
         if args.json is not None:
             args.json.write_text(json.dumps(report, indent=2) + '\n', encoding='utf-8')

@@ -7,11 +7,13 @@ link, the controller unaware, so the motors deliver
 noise of the real-data case (17-bit positions per revolution, 1 µm for the
 prismatic joint, σ 0.01 velocity noise, 50 µs stamp jitter) and the
 efforts 1 % noise.  ``process_bag`` writes the outputs with
-``external_torque`` and ``external_wrench``; τ_ext is taken as the effort
-tools compute it (zero-phase local polynomial q̈, then the ``direct``
-residual, :class:`~..core.external.ExternalTorqueStream`); the step prints
-when the push was detected and its estimated force, and draws the
-model-vs-measured figure of ``compare_effort``.  No simulator is needed:
+``external_torque``, ``external_wrench`` and ``collision``; τ_ext is taken
+as the effort tools compute it (zero-phase local polynomial q̈, then the
+``direct`` residual, :class:`~..core.external.ExternalTorqueStream`); the
+push is found by the collision detector of the node and process_bag
+(:class:`~..core.external.CollisionDetector`, thresholds 3× the τ_ext RMS
+before the push); the step prints when it was detected and its estimated
+force, and draws the model-vs-measured figure of ``compare_effort``.  No simulator is needed:
 for the PRR the model is the truth.
 """
 
@@ -21,11 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .compare_effort import plot
+from .compare_effort import collision_events, plot
 from .effort_data import load_effort
 from .process_bag import process
 from ..core.estimation import encoder_resolution
-from ..core.external import ExternalTorqueStream
+from ..core.external import CollisionDetector, ExternalTorqueStream, OFFLINE_COLLISION_DURATION
 from ..core.kinematics import wrench_torque
 from ..core.model import load_robot
 from ..core.trajectory import report_trajectory
@@ -38,7 +40,8 @@ FORCE = np.array([300.0, -400.0, 0.0])     # N, at the tip link origin, in its f
 #                                          arm's plane is its x-y plane)
 DURATION, RATE = 2.0 * np.pi, 1000.0
 T0_NS = 1_700_000_000_000_000_000
-SUSTAIN = 10
+#: Collision thresholds: this many times the RMS of τ_ext before the push (bench_effort's rule).
+THRESHOLD_RMS = 3.0
 
 
 def write_pushed_bag(path: Path, seed: int = 1) -> np.ndarray:
@@ -70,32 +73,31 @@ def run_effort_demo(output_dir: Path) -> str:
     model = load_robot()
     source, output = output_dir / 'pushed', output_dir / 'pushed_processed'
     write_pushed_bag(source)
-    process(source, output, model)
     data = load_effort(source, JOINT_STATES_BAG, model)
     stamps = np.round(data.time * 1e9).astype(np.int64)
     _, tau_ext, _ = ExternalTorqueStream(model, 'total', 'direct').push(
         stamps, data.q, data.qd, data.dynamics, data.measured)
     t, q = data.time, data.q
     quiet = (t > 0.2) & (t < PUSH[0] - 0.1)
-    thresholds = 5 * np.sqrt(np.mean(tau_ext[quiet] ** 2, axis=0))
-    over = (np.abs(tau_ext) > thresholds).any(axis=1) & (t > 0.2)
-    # a push: above a threshold for SUSTAIN samples in a row (single noise peaks are not)
-    flagged = np.convolve(over, np.ones(SUSTAIN), 'full')[:len(over)] >= SUSTAIN
+    thresholds = THRESHOLD_RMS * np.sqrt(np.mean(tau_ext[quiet] ** 2, axis=0))
+    # the bag gets NS/collision from the same detector and settings
+    process(source, output, model, collision_thresholds=thresholds.tolist())
+    detector = CollisionDetector(thresholds, model.dof, duration=OFFLINE_COLLISION_DURATION)
+    events = collision_events(t, tau_ext, detector, model.joint_names)
     lines = [f'bag with efforts: {source} (push of {FORCE.tolist()} N on the tip link, in its '
              f'frame, {PUSH[0]:g}-{PUSH[1]:g} s); processed: {output}']
-    if not flagged.any():
+    if not events:
         return '\n'.join(lines + ['no push detected'])
-    rows = np.flatnonzero(flagged)
-    breaks = np.flatnonzero(np.diff(rows) > 1)
-    start, end = t[rows[0] - SUSTAIN + 1], t[rows[breaks[0]] if len(breaks) else rows[-1]]
+    start, end = events[0]['start_s'], events[0]['end_s'] or t[-1]
     during = (t > start + 0.05) & (t < end - 0.05)
     # a pure force at the tip, in the arm's plane: τ_ext = J_vᵀ f with J_v the x, y rows of
     # the tip-frame Jacobian (2 × 3), by least squares
     planar = np.swapaxes(model.jacobian(q[during], frame='local')[:, :2, :], 1, 2)
     force = (np.linalg.pinv(planar) @ tau_ext[during][..., None])[..., 0]
     estimate = np.append(np.median(force, axis=0), 0.0)
-    lines += [f'push detected at t = {start:.3f} s until {end:.3f} s (|τ_ext| above 5× its '
-              f'noise-only RMS, {np.round(thresholds, 1).tolist()}, for {SUSTAIN} samples)',
+    lines += [f'push detected at t = {start:.3f} s until {end:.3f} s by the collision '
+              f'detector (thresholds {THRESHOLD_RMS:g}× the τ_ext RMS before the push, '
+              f'{np.round(thresholds, 2).tolist()}; collisions flagged: {len(events)})',
               f'estimated force {np.round(estimate, 1).tolist()} N (applied {FORCE.tolist()} N;'
               f' error {np.linalg.norm(estimate - FORCE) / np.linalg.norm(FORCE):.1%})']
     figure = output_dir / 'effort.png'

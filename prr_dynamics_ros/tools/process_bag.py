@@ -30,7 +30,7 @@ from collections import Counter
 from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Callable, Sequence
+from typing import IO, Any, Callable, Sequence
 
 import numpy as np
 
@@ -236,7 +236,9 @@ def process(source: str | Path, output: str | Path, model: RobotModel, *,
                     summary.external += len(tau_ext)
                     if detector is not None:
                         was = detector.colliding
-                        flags = detector.push(states.stamp_ns[kept][has], tau_ext)
+                        stamps = states.stamp_ns[kept][has]
+                        flags = detector.push(stamps, tau_ext, end_ns=stamps[-1] if final and
+                                              len(stamps) else None)
                         writer.write_collision(log_time[kept][has], flags)
                         summary.collisions += int(np.count_nonzero(
                             np.diff(flags.astype(np.int8), prepend=np.int8(was)) > 0))
@@ -358,21 +360,41 @@ def add_processing_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f'estimator of the external torque (default: {OFFLINE_METHOD})')
     effort.add_argument('--observer-gain', type=float, default=OBSERVER_GAIN, metavar='K',
                         help=f'momentum observer gain, 1/s (default: {OBSERVER_GAIN:g})')
-    effort.add_argument('--collision-thresholds', type=float, nargs='+', metavar='TH',
+    add_collision_arguments(effort)
+
+
+def add_collision_arguments(parser: Any) -> None:
+    """Add the collision detector's options (a parser or group), shared by the effort tools."""
+    parser.add_argument('--collision-thresholds', type=float, nargs='+', metavar='TH',
                         help='|τ_ext| per joint (N·m or N; 0: joint not watched) above which '
-                             'a collision is flagged: writes NS/collision (std_msgs/Bool) on '
-                             'every change, as the node\'s ~/collision')
-    effort.add_argument('--collision-filter', type=float, default=COLLISION_FILTER,
+                             'a collision is flagged, as the node\'s collision_thresholds '
+                             '(process_bag: writes NS/collision, std_msgs/Bool, on every '
+                             'change)')
+    parser.add_argument('--collision-filter', type=float, default=COLLISION_FILTER,
                         metavar='S', help='time constant of the low-pass on τ_ext before the '
                                           'thresholds, s (0: off; default: %(default)g)')
-    effort.add_argument('--collision-duration', type=float,
+    parser.add_argument('--collision-duration', type=float,
                         default=OFFLINE_COLLISION_DURATION, metavar='S',
                         help='a joint above its threshold this long raises the flag, s '
                              f'(default: %(default)g; the node\'s: {COLLISION_DURATION:g}, '
                              'README "Measured effort")')
-    effort.add_argument('--collision-hold', type=float, default=COLLISION_HOLD, metavar='S',
+    parser.add_argument('--collision-hold', type=float, default=COLLISION_HOLD, metavar='S',
                         help='every joint below its threshold this long clears it, s '
                              '(default: %(default)g)')
+
+
+def collision_options(args: argparse.Namespace, dof: int) -> dict:
+    """Return the :func:`process` keywords of the collision options; ConfigError if bad."""
+    options = {'collision_thresholds': tuple(args.collision_thresholds or ()),
+               'collision_filter': args.collision_filter,
+               'collision_duration': args.collision_duration,
+               'collision_hold': args.collision_hold}
+    try:
+        CollisionDetector(options['collision_thresholds'], dof, args.collision_filter,
+                          args.collision_duration, args.collision_hold)
+    except ValueError as error:
+        raise ConfigError(str(error).replace('collision_', '--collision-')) from None
+    return options
 
 
 def processing_options(args: argparse.Namespace, dof: int) -> dict:
@@ -383,15 +405,7 @@ def processing_options(args: argparse.Namespace, dof: int) -> dict:
                'position_resolution': args.position_resolution,
                'velocity_noise': args.velocity_noise, 'effort_kind': args.effort_kind,
                'external_method': args.external_method, 'observer_gain': args.observer_gain,
-               'collision_thresholds': args.collision_thresholds or (),
-               'collision_filter': args.collision_filter,
-               'collision_duration': args.collision_duration,
-               'collision_hold': args.collision_hold}
-    try:
-        CollisionDetector(options['collision_thresholds'], dof, args.collision_filter,
-                          args.collision_duration, args.collision_hold)
-    except ValueError as error:
-        raise ConfigError(str(error).replace('collision_', '--collision-')) from None
+               **collision_options(args, dof)}
     for name in ('position_resolution', 'velocity_noise'):
         values = options[name]
         if values is not None:
