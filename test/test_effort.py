@@ -94,8 +94,8 @@ def test_live_external_torque_and_collision(model, pushed, method):
     assert np.all(error <= 0.2 * peak), error / peak
     if method == 'direct':
         return   # its causal q̈ lags the arm's recovery after the push: see bench_effort
-    # watched: the joints the push loads; 5× the noise-only RMS (bench_effort reports 3×,
-    # where the arm's rebound after the push raises false flags)
+    # watched: the joints the push loads; 5× the RMS before the push (bench_effort's rule,
+    # 3× a separate noise-only run's RMS on every joint: test_effort_collision.py)
     quiet = (run.t > 0.1) & (run.t < PUSH[0])
     thresholds = 5 * np.sqrt(np.mean(tau[quiet] ** 2, axis=0))
     thresholds[np.abs(run.tau_ext).max(axis=0) < 0.1 * peak] = 0.0
@@ -197,6 +197,36 @@ def test_process_bag_external_torque_and_wrench(model, pushed, tmp_path):
         _check_offline(run, model, q, np.array([m.effort for m in messages]), local)
 
 
+def test_process_bag_collision_topic(model, pushed, tmp_path, capsys):
+    """NS/collision: std_msgs/Bool on every change, read back with rosbags, as the node's."""
+    run, (stamps, q, _, effort) = pushed
+    source = _bag(tmp_path / 'in', model, stamps, q, run.qd, effort)
+    assert process_bag.main([str(source), str(tmp_path / 'plain'), '--urdf', str(UR5),
+                             '--quiet']) == 0
+    tau = np.array([m.effort for _, _, m in _outputs(tmp_path / 'plain')[1]['external_torque']])
+    quiet = (run.t > 0.2) & (run.t < PUSH[0])
+    thresholds = 3 * np.sqrt(np.mean(tau[quiet] ** 2, axis=0))
+    output = tmp_path / 'flagged'
+    assert process_bag.main([str(source), str(output), '--urdf', str(UR5), '--quiet',
+                             '--collision-thresholds', *map(str, thresholds)]) == 0
+    topics = read_bag(output)
+    flags = topics['/inverse_dynamics/collision']
+    assert [m.data for _, _, m in flags] == [False, True, False]
+    # log times: the input messages' (the samples' stamps here)
+    first, rise, fall = (t for t, _, _ in flags)
+    assert first == stamps[0]
+    assert 0 <= (rise - stamps[0]) * 1e-9 - PUSH[0] <= 0.03
+    assert 0 < (fall - stamps[0]) * 1e-9 - PUSH[1] <= 0.3
+    assert process_bag.main([str(source), str(tmp_path / 'bad'), '--urdf', str(UR5),
+                             '--collision-thresholds', '1', '2']) == 2
+    assert '--collision-thresholds must be [] (off) or 6' in capsys.readouterr().err
+    assert process_bag.main([str(source), str(tmp_path / 'bad'), '--urdf', str(UR5),
+                             '--collision-thresholds', *map(str, thresholds),
+                             '--collision-hold', '-1']) == 2
+    assert '--collision-hold must be' in capsys.readouterr().err
+    assert not (tmp_path / 'bad').exists()
+
+
 def test_process_bag_without_or_with_bad_efforts(model, pushed, tmp_path, capsys):
     _, (stamps, q, qd, effort) = pushed
     stamps, q, qd, effort = stamps[:300], q[:300], qd[:300], effort[:300]
@@ -238,6 +268,30 @@ def test_compare_effort_report(model, pushed, tmp_path, capsys):
     for j in figures['joints']:
         assert j['mae'] <= j['rmse'] and abs(sum(j['share'].values()) - 1) < 1e-9
     assert figure.stat().st_size > 10_000
+
+
+def test_compare_effort_collisions(model, pushed, tmp_path, capsys):
+    """The same detector as process_bag's, on τ_model − τ_measured: one event, the push."""
+    run, (stamps, q, qd, effort) = pushed
+    bag = _bag(tmp_path / 'in', model, stamps, q, qd, effort)
+    # above the effort noise (1 % of the motor torque) and the q̈ error of the smoothed stream
+    quiet = (run.t > 0.2) & (run.t < PUSH[0])
+    thresholds = 4 * np.sqrt(np.mean((0.01 * run.tau[quiet]) ** 2, axis=0)) + 0.5
+    report = tmp_path / 'report.json'
+    assert compare_effort.main([str(bag), '--urdf', str(UR5), '--json', str(report),
+                                '--collision-thresholds', *map(str, thresholds)]) == 0
+    assert 'collisions flagged: 1' in capsys.readouterr().out
+    events = json.loads(report.read_text())['collisions']
+    assert len(events) == 1
+    assert abs(events[0]['start_s'] - PUSH[0]) <= 0.03
+    assert 0 < events[0]['end_s'] - PUSH[1] <= 0.3
+    loaded = np.abs(run.tau_ext).max(axis=0) > thresholds
+    assert set(events[0]['joints']) <= {n for n, x in zip(model.joint_names, loaded) if x}
+    peak = np.abs(run.tau_ext).max(axis=0)
+    got = np.array([events[0]['peak'][name] for name in model.joint_names])
+    assert np.all(got >= 0.8 * peak), (got, peak)
+    assert compare_effort.main([str(bag), '--urdf', str(UR5), '--collision-duration',
+                                'nan', '--collision-thresholds', *map(str, thresholds)]) == 2
 
 
 def test_compare_effort_lag(model, rubbing, tmp_path):

@@ -9,6 +9,8 @@ velocities is O(dt²)), so τ_ext must be Jᵀ·[F; 0].
 
 from __future__ import annotations
 
+import re
+
 from geometry_msgs.msg import WrenchStamped
 from node_harness import Peer, Process, run, sample, stamp_ns
 import numpy as np
@@ -44,6 +46,7 @@ def test_external_torque_collision_and_wrench(colcon_install, context, processes
     node = Process(colcon_install, 'inverse_dynamics_node', [
         '--ros-args', '-r', '__node:=eff', '-r', 'joint_states:=/eff_in',
         '-p', 'external_method:=direct', '-p', 'collision_thresholds:=[10.0, 10.0, 10.0]',
+        '-p', 'collision_duration:=0.008', '-p', 'collision_hold:=0.03',
         # exact input: finite differences are exact, so τ_ext is checked to 0.5 %
         '-p', 'estimator:=finite_difference', '-p', f'record_bag:={bag}'], tmp_path / 'node.log')
     processes.append(node)
@@ -59,11 +62,11 @@ def test_external_torque_collision_and_wrench(colcon_install, context, processes
     peer.spin_until(lambda: all(s.get_publisher_count() for s in subscriptions), 20,
                     'the effort publishers')
     k = peer.prime(NAMES, -50)      # without efforts; the estimators stay warm after it
-    ks = list(range(k + 10, k + 610))
-    pushed = set(ks[200:400])
+    ks = list(range(k + 10, k + 810))
+    pushed = set(ks[300:500])   # after the detector's settle time (0.2 s)
     messages = [_message(j, True, j in pushed, model) for j in ks]
     peer.send(messages, [stamp_ns(m) for m in messages])
-    peer.spin_until(lambda: len(got['external_torque']) == len(got['external_wrench']) == 600
+    peer.spin_until(lambda: len(got['external_torque']) == len(got['external_wrench']) == 800
                     and len(got['collision']) >= 3,
                     20, 'external torque of every sample with efforts')
     stamps = [stamp_ns(m) for m in got['external_torque']]
@@ -94,11 +97,20 @@ def test_external_torque_collision_and_wrench(colcon_install, context, processes
     assert node.stop() == 0
     log = node.output()
     assert log.count('collision at') == 1 and 'Traceback' not in log
-    assert 'collision cleared' in log
+    assert log.count('collision cleared') == 1   # not at the first (false) flag
+    # raised after 8 ms over a threshold (within 30 ms); cleared 30 ms after the low-passed
+    # τ_ext (5 ms) has fallen under the thresholds after the push
+    onset = re.search(r'collision at (.*) at stamp (\d+)\.(\d{9}) s', log)
+    cleared = re.search(r'collision cleared at stamp (\d+)\.(\d{9}) s', log)
+    start, end = sample(ks[300])[0], sample(ks[500])[0]
+    delay = int(onset[2]) * 10**9 + int(onset[3]) - start
+    assert 8_000_000 <= delay <= 30_000_000, delay
+    assert 30_000_000 <= int(cleared[1]) * 10**9 + int(cleared[2]) - end <= 60_000_000
+    assert 'joint2' in onset[1] or 'joint3' in onset[1], onset[1]
     with AnyReader([bag]) as reader:
         counts = {c.topic: sum(1 for _ in reader.messages(connections=[c]))
                   for c in reader.connections}
-    assert counts['/eff/external_torque'] == counts['/eff/external_wrench'] == 600
+    assert counts['/eff/external_torque'] == counts['/eff/external_wrench'] == 800
     assert counts['/eff/collision'] == 3
 
 
@@ -129,7 +141,9 @@ def test_invalid_effort_parameters_exit_2_naming_them(colcon_install):
     for argument, name in (('effort_kind:=raw', 'effort_kind'),
                            ('external_method:=magic', 'external_method'),
                            ('observer_gain:=0.0', 'observer_gain'),
-                           ('collision_thresholds:=[1.0, 2.0]', 'collision_thresholds')):
+                           ('collision_thresholds:=[1.0, 2.0]', 'collision_thresholds'),
+                           ('collision_hold:=-1.0', 'collision_hold'),
+                           ('collision_filter:=nan', 'collision_filter')):
         result = run(colcon_install, 'inverse_dynamics_node', ['--ros-args', '-p', argument])
         assert result.returncode == 2, result.stderr
         assert f'invalid parameter: {name}' in result.stdout + result.stderr

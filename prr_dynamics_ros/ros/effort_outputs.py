@@ -110,7 +110,7 @@ class EffortOutputs:
         self.published += 1
         stage = self.stage
         if stage.thresholds and stage.colliding is not self._flag:
-            self._flag = stage.colliding
+            was, self._flag = self._flag, stage.colliding
             self._send(schema.COLLISION, serialize_message(Bool(data=stage.colliding)),
                        received)
             names = stage.model.joint_names
@@ -120,7 +120,7 @@ class EffortOutputs:
                 self.warn('collision at ' + ', '.join(
                     f'{names[i]} (|τ_ext| {abs(filtered[i]):.3g} > {stage.thresholds[i]:.3g})'
                     for i in stage.over) + f' at stamp {sec}.{nanosec:09d} s')
-            else:
+            elif was:
                 self.node.get_logger().info(f'collision cleared at stamp {sec}.{nanosec:09d} s')
 
     def summary(self) -> str:
