@@ -23,7 +23,7 @@ def _steps(count: int, n: int = 2, jitter: float = 0.0, seed: int = 0) -> np.nda
 
 
 def _both(detector_args: dict, stamps: np.ndarray, tau: np.ndarray, cuts=()):
-    """Flags of the per-sample form, and of the vectorised form in chunks cut at ``cuts``."""
+    """Return the flags of the per-sample form, and of the vectorised one cut at ``cuts``."""
     single = CollisionDetector(**detector_args)
     one = np.array([single.update(int(s), t.tolist()) for s, t in zip(stamps, tau)])
     chunked = CollisionDetector(**detector_args)

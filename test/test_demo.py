@@ -25,7 +25,11 @@ def check_run(directory, stdout: str) -> None:
     assert sorted(p.name for p in directory.iterdir()) == [
         'bag', 'dynamics.png', 'effort.png', 'estimation.png', 'noisy', 'pushed',
         'pushed_processed']
-    assert '/inverse_dynamics/external_torque' in read_bag(directory / 'pushed_processed')
+    processed = read_bag(directory / 'pushed_processed')
+    assert '/inverse_dynamics/external_torque' in processed
+    # the collision flag: false at the start, then the push on and off
+    assert [m.data for _, _, m in processed['/inverse_dynamics/collision']] == [
+        False, True, False]
     assert (directory / 'effort.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
     topics = read_bag(directory / 'bag')
     inputs = len(topics['/joint_states'])

@@ -32,7 +32,7 @@ PUSH = (1.2, 1.8)     # s
 
 @pytest.fixture(scope='module')
 def runs():
-    """The pushed and the noise-only run: (stamps, t) and the sensor streams."""
+    """Simulate the pushed and the noise-only run: their times [s] and sensor streams."""
     t, q, qd, tau, _ = bench.simulate(DURATION, PUSH, False)
     quiet = bench.simulate(DURATION, None, False)
     pushed = bench.stream(t, q, qd, tau, seed=1)

@@ -281,6 +281,7 @@ class CollisionDetector:
         self._settle_ns = round(_seconds('collision settle', settle) * 1e9)
         self._max_gap_ns = max_gap * 1e9
         self._limits = [v if v > 0.0 else math.inf for v in self.thresholds]
+        self._until = np.iinfo(np.int64).max   # armed up to this stamp [ns] (push's end_ns)
         self.reset()
 
     def reset(self) -> None:
@@ -495,7 +496,9 @@ class ExternalTorqueStage:
         self.thresholds = collision_thresholds(thresholds, model.dof)
         self._observer = MomentumObserver(model.dof, gain) if method == 'observer' else None
         #: The collision detector (``None``: no thresholds).
-        self.detector = (CollisionDetector(self.thresholds, model.dof, **collision)
+        #: (The live pipeline resets the stage at its gaps: no gap check of its own.)
+        self.detector = (CollisionDetector(self.thresholds, model.dof,
+                                           **{'max_gap': math.inf, **collision})
                          if self.thresholds else None)
         #: The collision flag at the last sample, and the joints over their threshold there.
         self.colliding = False

@@ -197,7 +197,8 @@ def _settings(args: argparse.Namespace, robot: tuple[tuple[str, object], ...],
     return {'topic': args.topic, 'storage': args.storage,
             'robot': {key: list(value) if isinstance(value, tuple) else value
                       for key, value in robot}, 'robot_files': files,
-            'processing': {key: value for key, value in options}}
+            'processing': {key: list(value) if isinstance(value, tuple) else value
+                           for key, value in options}}
 
 
 # ------------------------------------------------------------------------ worker

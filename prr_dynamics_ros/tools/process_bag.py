@@ -145,7 +145,7 @@ def process(source: str | Path, output: str | Path, model: RobotModel, *,
             velocity_noise: float | Sequence[float] = VELOCITY_NOISE,
             effort_kind: str = 'total', external_method: str = OFFLINE_METHOD,
             observer_gain: float = OBSERVER_GAIN,
-            collision_thresholds: Sequence[float] = (),
+            collision_thresholds: Sequence[float] | None = None,
             collision_filter: float = COLLISION_FILTER,
             collision_duration: float = OFFLINE_COLLISION_DURATION,
             collision_hold: float = COLLISION_HOLD,
@@ -166,11 +166,12 @@ def process(source: str | Path, output: str | Path, model: RobotModel, *,
     ``ValueError``).  When the messages carry efforts (``effort_kind`` not
     ``ignore``), ``external_torque`` and ``external_wrench`` are written too,
     by ``external_method`` (:class:`~..core.external.ExternalTorqueStream`),
-    and with ``collision_thresholds`` (per joint, N or N·m) the collision flag
+    and with ``collision_thresholds`` (per joint, N or N·m; ``None``: off) the flag
     on every change, by the node's detector
     (:class:`~..core.external.CollisionDetector`, ``collision_filter``,
     ``collision_duration``, ``collision_hold`` [s]; a bad one raises
-    ``ValueError``).  Raises :class:`BagError` for a bad input or fewer than 3 usable samples.
+    ``ValueError``).
+    Raises :class:`BagError` for a bad input or fewer than 3 usable samples.
     """
     began = time.perf_counter()
     summary = Summary()
@@ -186,7 +187,7 @@ def process(source: str | Path, output: str | Path, model: RobotModel, *,
             model, effort_kind, external_method, observer_gain)
         detector = CollisionDetector(collision_thresholds, dof, collision_filter,
                                      collision_duration, collision_hold, max_gap=max_gap) \
-            if stream is not None and len(collision_thresholds) else None
+            if stream is not None and collision_thresholds else None
         if detector is not None:
             summary.collisions = 0
         decoder = bag.decoder(model.joint_names, effort=stream is not None)
@@ -385,12 +386,12 @@ def add_collision_arguments(parser: Any) -> None:
 
 def collision_options(args: argparse.Namespace, dof: int) -> dict:
     """Return the :func:`process` keywords of the collision options; ConfigError if bad."""
-    options = {'collision_thresholds': tuple(args.collision_thresholds or ()),
+    options = {'collision_thresholds': args.collision_thresholds,
                'collision_filter': args.collision_filter,
                'collision_duration': args.collision_duration,
                'collision_hold': args.collision_hold}
     try:
-        CollisionDetector(options['collision_thresholds'], dof, args.collision_filter,
+        CollisionDetector(options['collision_thresholds'] or (), dof, args.collision_filter,
                           args.collision_duration, args.collision_hold)
     except ValueError as error:
         raise ConfigError(str(error).replace('collision_', '--collision-')) from None
