@@ -33,8 +33,8 @@ PUSH = (1.2, 1.8)     # s
 @pytest.fixture(scope='module')
 def runs():
     """Simulate the pushed and the noise-only run: their times [s] and sensor streams."""
-    t, q, qd, tau, _ = bench.simulate(DURATION, PUSH, False)
-    quiet = bench.simulate(DURATION, None, False)
+    t, q, qd, tau, _ = bench.simulate(DURATION, PUSH)
+    quiet = bench.simulate(DURATION, None)
     pushed = bench.stream(t, q, qd, tau, seed=1)
     noise_only = bench.stream(*quiet[:4], seed=2)
     return (t, pushed), (quiet[0], noise_only)
