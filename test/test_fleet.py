@@ -4,7 +4,9 @@ Many bags at once (tools/fleet.py): serial, a process pool and a Dask cluster ag
 The outputs are checked against the single-bag :func:`process` run in this
 process (bytes of every file), the Parquet dataset against the output bags'
 messages read with rosbags, and interruption and resumption on a real child
-process.
+process.  The pool's workers are forked (the command line) or spawned (a
+threaded client), and a Dask worker builds a robot once and again only when
+its file changes: all give the single-bag outputs.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -282,6 +285,74 @@ def test_interrupted_run_resumes(tmp_path, long_inputs):
     for k in range(8):
         with bags.JointStateBag(output / f'long{k}', '/inverse_dynamics/torque') as bag:
             assert bag.message_count == 20000
+
+
+def test_payload_options_reach_the_workers(tmp_path, inputs, reference):
+    """``--payload-*`` give the single-bag form's output, in the pool's workers too."""
+    payload = ['--payload-mass', '2.5', '--payload-com', '0', '0.05', '0.1']
+    single = tmp_path / 'single' / 'run1'
+    single.parent.mkdir()
+    result = subprocess.run([sys.executable, '-m', 'prr_dynamics_ros.tools.process_bag',
+                             str(inputs / 'a' / 'run1'), str(single), '--quiet', *payload],
+                            env=_env(), capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    output = tmp_path / 'out'
+    result = _fleet(inputs / 'a' / 'run0', inputs / 'a' / 'run1', '--output-dir', output,
+                    '--jobs', '2', '--quiet', *payload)
+    assert result.returncode == 0, result.stderr
+    assert tree_hash(output / 'run1') == tree_hash(single) != reference['run1'][0]
+
+
+def test_pool_of_a_threaded_client_spawns_its_workers(tmp_path, inputs, reference):
+    """A client running other threads spawns its workers (no fork): the same outputs."""
+    stop = threading.Event()
+    thread = threading.Thread(target=stop.wait)
+    thread.start()
+    try:
+        assert fleet.start_method() == 'spawn'
+        code = fleet.main_many([str(inputs / 'a'), '--output-dir', str(tmp_path), '--jobs', '2',
+                                '--quiet'])
+    finally:
+        stop.set()
+        thread.join()
+    assert code == 0
+    for name in ('run0', 'run1', 'run2', 'run3'):
+        assert tree_hash(tmp_path / name) == reference[name][0], name
+
+
+def test_a_dask_worker_builds_a_robot_once_and_again_when_its_file_changes(tmp_path, inputs,
+                                                                          reference,
+                                                                          cluster):
+    from distributed import Client
+    config = tmp_path / 'robot.yaml'
+    default = (REPO / 'config' / 'prr.yaml').read_text(encoding='utf-8')
+    config.write_text(default, encoding='utf-8')
+    output = tmp_path / 'out'
+    sources = [inputs / 'a' / f'run{k}' for k in range(4)]
+
+    def run_and_count(*extra: str) -> int:
+        """Run the 4 bags on the cluster; return the robots its workers built."""
+        before = client.run(fleet.robot_model.cache_info)
+        result = _fleet(*sources, '--output-dir', output, '--config', config, '--scheduler',
+                        cluster, '--quiet', *extra)
+        assert result.returncode == 0, result.stderr
+        after = client.run(fleet.robot_model.cache_info)
+        built = sum(after[w].misses - before[w].misses for w in after)
+        assert built + sum(after[w].hits - before[w].hits for w in after) == 4
+        return built
+
+    with Client(cluster, set_as_default=False) as client:
+        assert 1 <= run_and_count() <= len(client.scheduler_info()['workers'])
+        first = tree_hash(output / 'run2')
+        assert first == reference['run2'][0]
+        heavier = default.replace('mass: 50.0', 'mass: 60.0', 2)
+        assert heavier != default
+        config.write_text(heavier, encoding='utf-8')
+        assert run_and_count('--overwrite') >= 1
+    expected = tmp_path / 'expected' / 'run2'
+    expected.parent.mkdir()
+    process(inputs / 'a' / 'run2', expected, load_robot(config))
+    assert tree_hash(output / 'run2') == tree_hash(expected) != first
 
 
 def test_other_options_are_not_overwritten(tmp_path, inputs):

@@ -10,7 +10,10 @@ stages it.  Options:
 * ``--parquet``: also one Parquet dataset for all bags,
   ``DIR/dynamics.parquet/bag=<name>/part-0.parquet`` (hive partitioned by
   bag name; columns in :mod:`..io.parquet`);
-* ``--jobs N``: N worker processes on this machine (default: all cores);
+* ``--jobs N``: N worker processes on this machine (default: all cores),
+  forked (on Linux) from the client once it has imported everything and
+  built the robot, so that they start at once; each runs its batches in
+  ``cores // N`` threads;
 * ``--scheduler ADDRESS``: one task per bag on a Dask distributed cluster,
   whose workers must see INPUT and DIR under the same paths.
 
@@ -34,6 +37,7 @@ import multiprocessing
 import os
 import signal
 import sys
+import threading
 import time
 import uuid
 from concurrent.futures import as_completed, ProcessPoolExecutor
@@ -47,6 +51,7 @@ from . import process_bag
 from .cli import add_robot_arguments, robot_from_arguments
 from .process_bag import _Staged, _Terminated, process
 from ..core.model import ConfigError, RobotModel
+from ..core.rnea import THREADS_ENV
 from ..io import bags
 from ..io.bags import BagError
 from ..io.parquet import ParquetSampleWriter
@@ -84,6 +89,8 @@ class Job:
     parquet: bool
     #: The robot options of :func:`.cli.add_robot_arguments`, as (name, value) pairs.
     robot: tuple[tuple[str, object], ...]
+    #: The SHA-256 of the robot's files (config, URDF), as (option, digest) pairs.
+    robot_files: tuple[tuple[str, str], ...]
     #: The keywords of :func:`.process_bag.process` of the processing options, as pairs.
     options: tuple[tuple[str, object], ...]
     #: What the marker must match for a later run to skip the bag: input and options.
@@ -175,37 +182,57 @@ def _input_identity(source: Path) -> list:
              f.stat().st_mtime_ns] for f in files]
 
 
+#: The options of :func:`.cli.add_robot_arguments` that take several values.
+_LISTS = ('fixed_joints', 'gravity', 'payload_com', 'payload_inertia')
+
+
 def _robot_options(args: argparse.Namespace) -> tuple[tuple[str, object], ...]:
     """Return the robot options with paths made absolute (workers may run elsewhere)."""
     urdf = args.urdf
     if urdf is not None and '://' not in urdf:
         urdf = str(Path(urdf).resolve())
-    return (('config', str(args.config.resolve()) if args.config else None), ('urdf', urdf),
-            ('root_link', args.root_link), ('tip_link', args.tip_link),
-            ('fixed_joints', tuple(args.fixed_joints)),
-            ('gravity', tuple(args.gravity) if args.gravity else None))
+    options = {'config': str(args.config.resolve()) if args.config else None, 'urdf': urdf,
+               'root_link': args.root_link, 'tip_link': args.tip_link,
+               'fixed_joints': args.fixed_joints, 'gravity': args.gravity,
+               'payload_mass': args.payload_mass, 'payload_com': args.payload_com,
+               'payload_inertia': args.payload_inertia}
+    return tuple((key, tuple(value) if key in _LISTS and value is not None else value)
+                 for key, value in options.items())
+
+
+def _robot_files(robot: tuple[tuple[str, object], ...]) -> tuple[tuple[str, str], ...]:
+    """Return (option, SHA-256) of the robot's config and URDF files that exist."""
+    paths = ((key, dict(robot)[key]) for key in ('config', 'urdf'))
+    return tuple((key, _file_digest(Path(value))) for key, value in paths
+                 if value is not None and Path(value).is_file())
 
 
 def _settings(args: argparse.Namespace, robot: tuple[tuple[str, object], ...],
-              options: tuple[tuple[str, object], ...]) -> dict:
+              files: tuple[tuple[str, str], ...], options: tuple[tuple[str, object], ...]
+              ) -> dict:
     """Return the options an output depends on (with the robot files' contents' digests)."""
-    files = {}
-    for key in ('config', 'urdf'):
-        value = dict(robot)[key]
-        if value is not None and Path(value).is_file():
-            files[key] = _file_digest(Path(value))
     return {'topic': args.topic, 'storage': args.storage,
             'robot': {key: list(value) if isinstance(value, tuple) else value
-                      for key, value in robot}, 'robot_files': files,
+                      for key, value in robot if not key.startswith('payload_')
+                      or value is not None}, 'robot_files': dict(files),
             'processing': {key: value for key, value in options}}
 
 
 # ------------------------------------------------------------------------ worker
 
 @functools.lru_cache(maxsize=4)
-def _model(robot: tuple[tuple[str, object], ...]) -> RobotModel:
-    options = dict(robot)
-    options['fixed_joints'] = list(options['fixed_joints'])
+def robot_model(robot: tuple[tuple[str, object], ...], files: tuple[tuple[str, str], ...]
+                ) -> RobotModel:
+    """
+    Return the robot of the robot options ``robot``, built once per process.
+
+    ``files`` (the digests of the robot's files) is part of the key only: a
+    long-lived worker (a Dask worker serves run after run) builds the robot
+    again when its config or URDF file has changed.  The client builds it
+    first (to check the options) and the pool workers it forks inherit it.
+    """
+    options = {key: list(value) if key in _LISTS and value is not None else value
+               for key, value in robot}
     options['config'] = Path(options['config']) if options['config'] else None
     return robot_from_arguments(argparse.Namespace(**options))
 
@@ -285,7 +312,7 @@ def run_job(job: Job) -> dict:
     staged = _Staged()
     result = _result(job, 'failed')
     try:
-        model = _model(job.robot)
+        model = robot_model(job.robot, job.robot_files)
         marker.unlink(missing_ok=True)
         # Signals wait while a temporary path is made and registered for the clean-up.
         with _signals_held():
@@ -319,9 +346,18 @@ def run_job(job: Job) -> dict:
     return result
 
 
-def _pool_initializer() -> None:
-    """Leave SIGINT to the parent, which stops the workers with SIGTERM."""
+def _pool_initializer(threads: int) -> None:
+    """
+    Leave SIGINT to the parent, which stops the workers with SIGTERM; run batches in ``threads``.
+
+    The workers start with both signals blocked (the parent's handlers are
+    copied by fork) and take them once their own handlers are set.  The
+    thread count applies unless ``$PRR_DYNAMICS_THREADS`` sets one.
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    os.environ.setdefault(THREADS_ENV, str(threads))
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
 
 
 def _stop_once(signum: int, frame: object) -> None:
@@ -352,12 +388,31 @@ def _run_serial(jobs: Sequence[Job], report: Report) -> None:
         report(run_job(job))
 
 
-def _run_pool(jobs: Sequence[Job], workers: int, report: Report) -> None:
-    """Run the jobs on ``workers`` spawned processes (no fork of a threaded parent)."""
-    executor = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context('spawn'),
-                                   initializer=_pool_initializer)
+def start_method() -> str:
+    """
+    Return how pool workers start: ``fork`` on Linux when this process runs one thread only.
+
+    A forked worker has the client's imports and robot from the start; a
+    spawned one (``spawn``: elsewhere, or in a threaded client, which fork
+    could leave with a lock held) imports and builds them again, which
+    takes as long as a bag or two.
+    """
+    if sys.platform.startswith('linux') and threading.active_count() == 1:
+        return 'fork'
+    return 'spawn'
+
+
+def _run_pool(jobs: Sequence[Job], workers: int, report: Report,
+              started: Callable[[], None]) -> None:
+    """Run the jobs on ``workers`` processes; call ``started`` once they are all started."""
+    context = multiprocessing.get_context(start_method())
+    executor = ProcessPoolExecutor(workers, mp_context=context, initializer=_pool_initializer,
+                                   initargs=(max(1, (os.cpu_count() or 1) // workers),))
     try:
-        futures = {executor.submit(_pool_run, job): job for job in jobs}
+        # Submitting starts the workers (every one at the first submit when forking).
+        with _signals_held():
+            futures = {executor.submit(_pool_run, job): job for job in jobs}
+        started()
         for future in as_completed(futures):
             job = futures.pop(future)
             try:
@@ -523,7 +578,8 @@ def _progress_bar(total: int, quiet: bool):
     return tqdm(total=total, unit='bag', desc=PROG, leave=False, mininterval=0)   # per bag
 
 
-def _jobs(args: argparse.Namespace, options: dict) -> list[Job]:
+def _jobs(args: argparse.Namespace, robot: tuple[tuple[str, object], ...],
+          files: tuple[tuple[str, str], ...], options: dict) -> list[Job]:
     """Find the bags and describe their jobs (FleetError before any work)."""
     if args.jobs is not None and args.jobs < 1:
         raise FleetError(f'--jobs must be at least 1, not {args.jobs}')
@@ -532,13 +588,12 @@ def _jobs(args: argparse.Namespace, options: dict) -> list[Job]:
     if args.output_dir.exists() and not args.output_dir.is_dir():
         raise FleetError(f'--output-dir {str(args.output_dir)!r} is not a directory')
     sources = _check_names(find_bags(args.inputs, args.output_dir.resolve()), args.output_dir)
-    robot = _robot_options(args)
     processing = tuple((key, tuple(value) if isinstance(value, list) else value)
                        for key, value in sorted(options.items()))
-    settings = _settings(args, robot, processing)
+    settings = _settings(args, robot, files, processing)
     directory = str(args.output_dir.resolve())
     return [Job(name, str(source.resolve()), directory, args.topic, args.storage, args.csv,
-                args.parquet, robot, processing,
+                args.parquet, robot, files, processing,
                 {'source': str(source.resolve()), 'input': _input_identity(source),
                  'settings': settings})
             for name, source in sorted(sources.items())]
@@ -567,10 +622,14 @@ def _run(args: argparse.Namespace, jobs: list[Job], results: dict[str, dict]) ->
 def _run_todo(args: argparse.Namespace, todo: list[Job], total: int, client,
               results: dict[str, dict]) -> None:
     """Run the jobs of ``todo`` where the options say, with a progress bar over all bags."""
-    bar = _progress_bar(total, args.quiet)
+    bar = None
     samples = sum(r['samples'] for r in results.values())
-    if bar is not None:
-        bar.update(len(results))
+
+    def start_bar() -> None:   # after the pool's workers: tqdm starts a thread
+        nonlocal bar
+        bar = _progress_bar(total, args.quiet)
+        if bar is not None:
+            bar.update(len(results))
 
     def report(result: dict) -> None:
         nonlocal samples
@@ -583,10 +642,12 @@ def _run_todo(args: argparse.Namespace, todo: list[Job], total: int, client,
     try:
         workers = min(args.jobs or os.cpu_count() or 1, len(todo))
         if client is not None and todo:
+            start_bar()
             _run_dask(todo, client, report)
         elif workers > 1:
-            _run_pool(todo, workers, report)
+            _run_pool(todo, workers, report, start_bar)
         else:
+            start_bar()
             _run_serial(todo, report)
     finally:
         if bar is not None:
@@ -603,8 +664,10 @@ def main_many(argv: Sequence[str] | None = None) -> int:
                 for signum in (signal.SIGINT, signal.SIGTERM)
                 if signal.getsignal(signum) is not signal.SIG_IGN}
     try:
-        options = process_bag.processing_options(args, robot_from_arguments(args).dof)
-        jobs = _jobs(args, options)
+        robot = _robot_options(args)
+        files = _robot_files(robot)
+        options = process_bag.processing_options(args, robot_model(robot, files).dof)
+        jobs = _jobs(args, robot, files, options)
         _run(args, jobs, results)
     except ConfigError as error:
         print(f'{PROG}: error: {error}', file=sys.stderr)
