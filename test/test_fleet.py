@@ -320,9 +320,8 @@ def test_pool_of_a_threaded_client_spawns_its_workers(tmp_path, inputs, referenc
         assert tree_hash(tmp_path / name) == reference[name][0], name
 
 
-def test_a_dask_worker_builds_a_robot_once_and_again_when_its_file_changes(tmp_path, inputs,
-                                                                          reference,
-                                                                          cluster):
+def test_a_dask_worker_builds_a_robot_once_and_again_when_its_file_changes(
+        tmp_path, inputs, reference, cluster):
     from distributed import Client
     config = tmp_path / 'robot.yaml'
     default = (REPO / 'config' / 'prr.yaml').read_text(encoding='utf-8')
