@@ -47,6 +47,8 @@ from pathlib import Path
 from typing import Callable, Iterator, Sequence
 from urllib.parse import quote
 
+import numpy as np
+
 from . import process_bag
 from .cli import add_robot_arguments, robot_from_arguments
 from .process_bag import _Staged, _Terminated, process
@@ -402,9 +404,36 @@ def start_method() -> str:
     return 'spawn'
 
 
+#: Samples of the warm-up: enough for the estimator's smoothing windows at 1 kHz.
+WARM_UP_SAMPLES = 1000
+
+
+def warm_up(job: Job) -> RobotModel:
+    """
+    Return the job's robot after running its estimator and dynamics once on synthetic samples.
+
+    What a process loads at its first bag (the estimator's scipy.signal, the
+    compiled batch kernel) is loaded here: the client does it once before
+    forking its workers, instead of each worker at its first bag.  1 s of
+    samples at 1 kHz at rest; the batch is of 2 samples (no batch threads).
+    """
+    model = robot_model(job.robot, job.robot_files)
+    options = dict(job.options)
+    derivatives = process_bag.derivative_estimator(model, *(options[key] for key in (
+        'estimator', 'max_gap', 'position_resolution', 'velocity_noise')))
+    stamps = np.arange(WARM_UP_SAMPLES, dtype=np.int64) * 1_000_000
+    rest = np.zeros((WARM_UP_SAMPLES, model.dof))
+    derivatives.push(stamps, rest, rest, np.ones(WARM_UP_SAMPLES, bool))
+    q, qd, qdd = derivatives.pop(True)
+    model.inverse_dynamics(q[:2], qd[:2], qdd[:2])
+    return model
+
+
 def _run_pool(jobs: Sequence[Job], workers: int, report: Report,
               started: Callable[[], None]) -> None:
     """Run the jobs on ``workers`` processes; call ``started`` once they are all started."""
+    if start_method() == 'fork':
+        warm_up(jobs[0])
     context = multiprocessing.get_context(start_method())
     executor = ProcessPoolExecutor(workers, mp_context=context, initializer=_pool_initializer,
                                    initargs=(max(1, (os.cpu_count() or 1) // workers),))

@@ -162,11 +162,8 @@ def process(source: str | Path, output: str | Path, model: RobotModel, *,
     summary = Summary()
     terms = published_terms(model)
     dof = model.dof
-    if position_resolution is None:
-        position_resolution = encoder_resolution([joint.type for joint in model.chain.joints])
-    derivatives = ChunkedDerivatives(dof, method=estimator, max_gap=max_gap,
-                                     position_resolution=position_resolution,
-                                     velocity_noise=velocity_noise)
+    derivatives = derivative_estimator(model, estimator, max_gap, position_resolution,
+                                       velocity_noise)
     with JointStateBag(source, topic, fast=fast) as bag:
         stream = None if effort_kind == 'ignore' else ExternalTorqueStream(
             model, effort_kind, external_method, observer_gain)
@@ -232,6 +229,19 @@ def process(source: str | Path, output: str | Path, model: RobotModel, *,
     summary.io = io_path(writer.fast)
     summary.seconds = time.perf_counter() - began
     return summary
+
+
+def derivative_estimator(model: RobotModel, estimator: str = OFFLINE_METHODS[0],
+                         max_gap: float = MAX_GAP,
+                         position_resolution: float | Sequence[float] | None = None,
+                         velocity_noise: float | Sequence[float] = VELOCITY_NOISE
+                         ) -> ChunkedDerivatives:
+    """Return the q̇, q̈ estimator :func:`process` runs with these options (its docstring)."""
+    if position_resolution is None:
+        position_resolution = encoder_resolution([joint.type for joint in model.chain.joints])
+    return ChunkedDerivatives(model.dof, method=estimator, max_gap=max_gap,
+                              position_resolution=position_resolution,
+                              velocity_noise=velocity_noise)
 
 
 def _drop_non_increasing(states: JointStates, last: int | None) -> int | None:
