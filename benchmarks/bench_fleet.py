@@ -190,7 +190,7 @@ def main() -> None:
               f'{total} in all{", with --parquet" if args.parquet else ""}')
         began = time.perf_counter()
         with LocalCluster(n_workers=2, processes=True, threads_per_worker=1,
-                          dashboard_address=None, silence_logs=40) as cluster:
+                          dashboard_address=':0', silence_logs=40) as cluster:
             print(f'LocalCluster(n_workers=2, processes=True, threads_per_worker=1) started in '
                   f'{time.perf_counter() - began:.2f} s')
             extra = ['--parquet'] if args.parquet else []

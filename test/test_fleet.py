@@ -239,19 +239,24 @@ def test_single_bag_parquet_equals_the_fleet_partition(tmp_path, inputs, runs):
     assert tree_hash(tmp_path / 'run0') == tree_hash(reference / 'run0')
 
 
+#: Bags of the interrupted run: enough that the run is still going when the test
+#: sees the first marker and signals, even on a loaded machine (the workers start warm).
+LONG_BAGS = 24
+
+
 @pytest.fixture(scope='module')
 def long_inputs(tmp_path_factory):
-    """Return a directory of 8 bags of 20 s at 1 kHz (copies of one)."""
+    """Return a directory of LONG_BAGS bags of 20 s at 1 kHz (copies of one)."""
     root = tmp_path_factory.mktemp('long')
-    first = long_trajectory_bag(root / 'long0', 20.0)
-    for k in range(1, 8):
-        shutil.copytree(first, root / f'long{k}')
+    first = long_trajectory_bag(root / 'long00', 20.0)
+    for k in range(1, LONG_BAGS):
+        shutil.copytree(first, root / f'long{k:02d}')
     return root
 
 
 def test_interrupted_run_resumes(tmp_path, long_inputs):
     output = tmp_path / 'out'
-    marker = re.compile(r'\.long\d\.complete')   # not the staged ..long3.*.partial.complete
+    marker = re.compile(r'\.long\d\d\.complete')   # not the staged ..long03.*.partial.complete
     child = subprocess.Popen([sys.executable, '-m', 'prr_dynamics_ros.tools.process_bag',
                               long_inputs, '--output-dir', output, '--jobs', '2', '--parquet'],
                              env=_env(),
@@ -267,8 +272,8 @@ def test_interrupted_run_resumes(tmp_path, long_inputs):
     assert not [p for p in output.rglob('*') if 'partial' in p.name]
     complete = sorted(p.name[1:-len('.complete')] for p in output.iterdir()
                       if marker.fullmatch(p.name))
-    assert 1 <= len(complete) < 8
-    assert f'{len(complete)} of 8 bags complete' in stderr
+    assert 1 <= len(complete) < LONG_BAGS
+    assert f'{len(complete)} of {LONG_BAGS} bags complete' in stderr
     kept = {name: (output / name / f'{name}.mcap').stat().st_mtime_ns for name in complete}
     again = _fleet(long_inputs, '--output-dir', output, '--jobs', '2', '--parquet')
     assert again.returncode == 0, again.stderr
@@ -281,9 +286,9 @@ def test_interrupted_run_resumes(tmp_path, long_inputs):
                     for name in complete}
     import pyarrow.dataset as ds
     table = ds.dataset(output / 'dynamics.parquet', partitioning='hive').to_table()
-    assert table.num_rows == 8 * 20000
-    for k in range(8):
-        with bags.JointStateBag(output / f'long{k}', '/inverse_dynamics/torque') as bag:
+    assert table.num_rows == LONG_BAGS * 20000
+    for k in range(LONG_BAGS):
+        with bags.JointStateBag(output / f'long{k:02d}', '/inverse_dynamics/torque') as bag:
             assert bag.message_count == 20000
 
 
