@@ -23,8 +23,9 @@ Beside them, in each round, the two ceilings that no code change moves:
 
 * the machine's: the same CPU-bound loop (Python and numpy in cache) and a
   memory-bound one (copies of 64 MB arrays) run twice in one process
-  against once in each of two processes at the same time: what two
-  processes gain here on perfectly parallel work;
+  against once in each of two processes at the same time (the best time of
+  each over the rounds): what two processes gain here on perfectly
+  parallel work;
 * the run's start-up: ``--jobs 1`` over one 1-second bag (interpreter,
   imports, the robot, the estimator's first loads).  ``--jobs 2`` pays it
   once too (its workers are forked from the client after it), so with the
@@ -44,6 +45,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import math
 import multiprocessing
 import os
 import resource
@@ -157,9 +159,9 @@ def _after(start, work, units: int) -> None:
     work(units)
 
 
-def ceilings() -> dict[str, float]:
-    """Return what 2 processes gain on perfectly parallel work: kind -> time ratio."""
-    return {name: _timed(work, 2, 1) / _timed(work, 1, 2)
+def ceilings() -> dict[str, tuple[float, float]]:
+    """Return kind -> wall times [s] of 2 units in 1 process and of 1 unit in each of 2."""
+    return {name: (_timed(work, 2, 1), _timed(work, 1, 2))
             for name, work in (('CPU-bound loop', _loop), ('memory copies', _copies))}
 
 
@@ -199,13 +201,13 @@ def main() -> None:
             folders = dict(zip(runners, ('jobs1', 'jobs2', 'dask')))
             names = list(runners)
             best = {name: float('inf') for name in [*runners, 'start-up']}
-            limits = {'CPU-bound loop': 0.0, 'memory copies': 0.0}
+            limits = {kind: [math.inf, math.inf] for kind in ('CPU-bound loop', 'memory copies')}
             digests: dict[str, set[str]] = {name: set() for name in runners}
             for round_ in range(args.rounds):
-                for kind, ratio in ceilings().items():
-                    limits[kind] = max(limits[kind], ratio)
-                    print(f'  round {round_ + 1}: machine, {kind:<14} 2 processes '
-                          f'{ratio:4.2f}x 1  ({load()})')
+                for kind, (one, two) in ceilings().items():
+                    limits[kind] = [min(limits[kind][0], one), min(limits[kind][1], two)]
+                    print(f'  round {round_ + 1}: machine, {kind:<14} 1 process {one:5.2f} s, '
+                          f'2 processes {two:5.2f} s: {one / two:4.2f}x  ({load()})')
                 seconds, _ = run(short, root / 'short_out', ['--jobs', '1'])
                 best['start-up'] = min(best['start-up'], seconds)
                 print(f'  round {round_ + 1}: start-up (1 s bag)  {seconds:6.2f} s')
@@ -227,8 +229,8 @@ def main() -> None:
         bound = base / (startup + (base - startup) / 2)
         print(f'ratio --jobs 1 / --jobs 2: {base / best["--jobs 2"]:.2f}x (target >= 1.7x); '
               f'--jobs 1 / dask: {base / best["dask (2 workers)"]:.2f}x')
-        print('ceilings: the machine, 2 processes against 1 on parallel work: '
-              + ', '.join(f'{kind} {ratio:.2f}x' for kind, ratio in limits.items())
+        print('ceilings: the machine, 2 processes against 1 on parallel work (best times): '
+              + ', '.join(f'{kind} {one / two:.2f}x' for kind, (one, two) in limits.items())
               + f'; start-up {startup:.2f} s paid once by both, the bags split evenly over 2 '
               f'cores: {bound:.2f}x')
         same = len(set().union(*digests.values())) == 1
