@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -18,6 +19,13 @@ os.environ.setdefault('MPLBACKEND', 'Agg')
 # The numpy kernels unless asked otherwise (see kernel_cache), already for the models
 # that test modules build at import.
 os.environ.setdefault('PRR_DYNAMICS_COMPILE', '0')
+
+# A shell without job control starts background commands with SIGINT ignored, and
+# children inherit that: the tests that interrupt a child would see it run on. They
+# need what a terminal gives, so this process takes Python's default handler back (its
+# children then start with the default action).
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 REPO = Path(__file__).resolve().parent.parent
 PACKAGE = 'prr_dynamics_ros'
@@ -112,3 +120,25 @@ def kernel_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
     cache = tmp_path_factory.mktemp('kernel_cache')
     os.environ['PRR_DYNAMICS_CACHE_DIR'] = str(cache)
     return cache
+
+
+@pytest.fixture(autouse=True)
+def signal_handling_restored():
+    """
+    Fail a test that leaves this process's SIGINT/SIGTERM handling changed, and restore it.
+
+    Children inherit ignored signals and the blocked mask: a SIGINT left ignored
+    here makes every later test that interrupts a child see it run to the end.
+    """
+    signals = (signal.SIGINT, signal.SIGTERM)
+    handlers = {sig: signal.getsignal(sig) for sig in signals}
+    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, [])
+    yield
+    changed = [f'{sig.name}: {handlers[sig]} -> {signal.getsignal(sig)}' for sig in signals
+               if signal.getsignal(sig) is not handlers[sig]]
+    now_blocked = signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+    if now_blocked != blocked:
+        changed.append(f'blocked signals: {sorted(blocked)} -> {sorted(now_blocked)}')
+    for sig, handler in handlers.items():
+        signal.signal(sig, handler)
+    assert not changed, f'the test left the signal handling changed: {changed}'
