@@ -14,7 +14,8 @@ one run it measures, on the same random states:
 * the latency of one single-sample ``inverse_dynamics`` call, both paths
   (target ≤ 5 µs compiled);
 * what a fresh process spends loading the robot: numpy kernels, first start
-  (compiling) and second start (from the kernel cache);
+  (compiling) and second start (from the kernel cache); and the whole
+  ``process_bag`` command over a 1 s bag, the same three ways;
 * the peak memory (max RSS) of a fresh process doing the 10^6 batch.
 """
 
@@ -23,7 +24,7 @@ import os
 import subprocess
 import sys
 
-from common import compare, machine, ROOT, startup
+from common import command_startup, compare, machine, ROOT, startup
 from oracles import pinocchio_prr
 from prr_dynamics_ros import load_robot
 
@@ -61,6 +62,7 @@ def main() -> int:
     compare(load_robot(), pinocchio_prr(), args.samples, args.pinocchio_samples, args.repeats,
             targets=(5, 40))
     startup('from prr_dynamics_ros import load_robot\nmodel = load_robot()', 'load_robot()')
+    command_startup([], load_robot().joint_names)
     print(f'  peak memory of a process with a {args.samples}-sample batch (inputs, outputs '
           f'and interpreter): max RSS {memory:.0f} MiB  (target < 1024 MiB)')
     print(f'load average at the end {os.getloadavg()[0]:.2f}')

@@ -16,7 +16,8 @@ URDFs, it measures in one run, on the same random states:
   baseline);
 * the latency of one single-sample ``inverse_dynamics`` call, both paths;
 * what a fresh process spends loading the robot: numpy kernels, first start
-  (compiling) and second start (from the kernel cache).
+  (compiling) and second start (from the kernel cache); and the whole
+  ``process_bag`` command over a 1 s bag of the robot, the same three ways.
 
 The batch and Pinocchio runs alternate, round by round, and the best round of
 each counts (``benchmarks/common.py``).
@@ -27,7 +28,7 @@ import os
 import sys
 import time
 
-from common import compare, machine, startup
+from common import command_startup, compare, machine, startup
 from urdf_oracle import configuration, PANDA, PANDA_FINGERS, pinocchio_model, UR5
 from prr_dynamics_ros.core.compiled import cache_directory
 from prr_dynamics_ros.core.urdf import load_urdf
@@ -58,6 +59,9 @@ def main() -> int:
         startup(f'from urdf_oracle import {variable}, PANDA_FINGERS\n'
                 'from prr_dynamics_ros.core.urdf import load_urdf\n'
                 f'model = load_urdf({variable}, **{options!r})', 'load_urdf')
+        fixed = list(options.get('fixed_joints', ()))
+        command_startup(['--urdf', str(path), '--gravity', *map(str, GRAVITY),
+                         *(['--fixed-joints', *fixed] if fixed else [])], model.joint_names)
     print(f'load average at the end {os.getloadavg()[0]:.2f}')
     return 0
 

@@ -224,3 +224,52 @@ def startup(load: str, label: str, runs: int = 5) -> None:
           f'numpy kernels {base:.2f} s; first start, compiling {first:.2f} s; later starts, '
           f'from the cache {cached:.2f} s (min {min(cached_starts):.2f}, max '
           f'{max(cached_starts):.2f}): the cache adds {cached - base:+.2f} s  (target <= 0.5 s)')
+
+
+def command_startup(robot_args: list[str], joint_names: list[str], runs: int = 5) -> None:
+    """
+    Print what the whole ``process_bag`` command over a 1 s bag costs, numpy vs cached kernels.
+
+    The command as a user runs it (``python -m prr_dynamics_ros.tools.process_bag
+    BAG OUT --quiet`` plus ``robot_args``), timed by this process from the
+    child's start to its exit: the interpreter, the imports (numba; scipy,
+    which the estimator imports anyway and numba's set-up imports too), the
+    robot, 1000 samples and the output bag.  First on an empty cache
+    directory (the start that compiles), then ``runs`` times each with the
+    numpy kernels and from that cache, interleaved; medians.
+    """
+    import subprocess
+    import tempfile
+
+    from bag_tools import joint_state, serialize, write_bag
+
+    t = np.arange(1000) * 1e-3
+    positions = 0.3 * np.sin(2 * np.pi * np.outer(t, np.linspace(0.5, 1.0, len(joint_names))))
+    messages = [(int(1e9 + k * 1e6), serialize(joint_state(int(1e9 + k * 1e6), joint_names, q)))
+                for k, q in enumerate(positions)]
+    with tempfile.TemporaryDirectory() as directory:
+        directory = Path(directory)
+        bag = write_bag(directory / 'one_second', 'mcap',
+                        {'/joint_states': ('sensor_msgs/msg/JointState', messages)})
+        env = dict(os.environ, PRR_DYNAMICS_CACHE_DIR=str(directory / 'cache'),
+                   PYTHONPATH=str(ROOT))
+        count = iter(range(10 ** 6))
+
+        def run(setting: str) -> float:
+            command = [sys.executable, '-m', 'prr_dynamics_ros.tools.process_bag', str(bag),
+                       str(directory / f'out{next(count)}'), '--quiet', *robot_args]
+            began = time.perf_counter()
+            subprocess.run(command, check=True, capture_output=True,
+                           env=dict(env, PRR_DYNAMICS_COMPILE=setting))
+            return time.perf_counter() - began
+
+        first = run('1')
+        numpy_runs, cached_runs = [], []
+        for _ in range(runs):
+            numpy_runs.append(run('0'))
+            cached_runs.append(run('1'))
+    base, cached = statistics.median(numpy_runs), statistics.median(cached_runs)
+    print(f'  the process_bag command over a 1 s bag, start to exit (median of {runs}, '
+          f'interleaved): numpy kernels {base:.2f} s; first start, compiling {first:.2f} s; '
+          f'later starts, from the cache {cached:.2f} s (min {min(cached_runs):.2f}, max '
+          f'{max(cached_runs):.2f}): the cache adds {cached - base:+.2f} s  (target <= 0.5 s)')
