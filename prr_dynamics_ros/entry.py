@@ -17,6 +17,7 @@ from __future__ import annotations
 import importlib
 import signal
 import sys
+from typing import Callable
 
 #: Signals recorded during start-up.
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -45,42 +46,21 @@ def run_main(module: str, program: str, node: bool = False) -> int:
     return main()
 
 
-def inverse_dynamics_node() -> int:
-    """Run ``inverse_dynamics_node`` (:mod:`prr_dynamics_ros.ros.node`)."""
-    return run_main('prr_dynamics_ros.ros.node', 'inverse_dynamics_node', node=True)
+def _entry(module: str, program: str, node: bool = False) -> Callable[[], int]:
+    """Return the console-script function that runs ``module``'s main as ``program``."""
+    def run() -> int:
+        return run_main(module, program, node)
+    run.__name__ = run.__qualname__ = program
+    run.__doc__ = f'Run ``{program}`` (:mod:`{module}`).'
+    return run
 
 
-def trajectory_publisher() -> int:
-    """Run ``trajectory_publisher`` (:mod:`prr_dynamics_ros.ros.trajectory_publisher`)."""
-    return run_main('prr_dynamics_ros.ros.trajectory_publisher', 'trajectory_publisher',
-                    node=True)
-
-
-def process_bag() -> int:
-    """Run ``process_bag`` (:mod:`prr_dynamics_ros.tools.process_bag`)."""
-    return run_main('prr_dynamics_ros.tools.process_bag', 'process_bag')
-
-
-def plot_dynamics() -> int:
-    """Run ``plot_dynamics`` (:mod:`prr_dynamics_ros.tools.plot_dynamics`)."""
-    return run_main('prr_dynamics_ros.tools.plot_dynamics', 'plot_dynamics')
-
-
-def compare_effort() -> int:
-    """Run ``compare_effort`` (:mod:`prr_dynamics_ros.tools.compare_effort`)."""
-    return run_main('prr_dynamics_ros.tools.compare_effort', 'compare_effort')
-
-
-def identify_friction() -> int:
-    """Run ``identify_friction`` (:mod:`prr_dynamics_ros.tools.identify_friction`)."""
-    return run_main('prr_dynamics_ros.tools.identify_friction', 'identify_friction')
-
-
-def dynamics_table() -> int:
-    """Run ``dynamics_table`` (:mod:`prr_dynamics_ros.tools.dynamics_table`)."""
-    return run_main('prr_dynamics_ros.tools.dynamics_table', 'dynamics_table')
-
-
-def symbolic() -> int:
-    """Run ``symbolic`` (:mod:`prr_dynamics_ros.tools.symbolic`)."""
-    return run_main('prr_dynamics_ros.tools.symbolic', 'symbolic')
+inverse_dynamics_node = _entry('prr_dynamics_ros.ros.node', 'inverse_dynamics_node', node=True)
+trajectory_publisher = _entry('prr_dynamics_ros.ros.trajectory_publisher',
+                              'trajectory_publisher', node=True)
+process_bag = _entry('prr_dynamics_ros.tools.process_bag', 'process_bag')
+plot_dynamics = _entry('prr_dynamics_ros.tools.plot_dynamics', 'plot_dynamics')
+compare_effort = _entry('prr_dynamics_ros.tools.compare_effort', 'compare_effort')
+identify_friction = _entry('prr_dynamics_ros.tools.identify_friction', 'identify_friction')
+dynamics_table = _entry('prr_dynamics_ros.tools.dynamics_table', 'dynamics_table')
+symbolic = _entry('prr_dynamics_ros.tools.symbolic', 'symbolic')
