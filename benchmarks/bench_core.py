@@ -5,8 +5,8 @@ Run by hand (``make bench-core`` or ``python benchmarks/bench_core.py``).  In
 one run it measures, on the same random states:
 
 * ``inverse_dynamics`` on a batch of 10^6 samples (τ and every term, B(q)),
-  compiled (numba; in its threads, one per core, and in one) and with the numpy kernels
-  (the fallback without numba, the in-run baseline of the compiled ones);
+  compiled (C; in its threads, one per core, and in one) and with the numpy kernels
+  (the fallback without a C compiler, the in-run baseline of the compiled ones);
 * Pinocchio called once per sample from Python: rnea + crba +
   computeGeneralizedGravity + nonLinearEffects (the same quantities), on
   ``--pinocchio-samples`` states, and the same calls on a one-joint model

@@ -6,9 +6,9 @@ and a 7-joint arm (Panda, fingers fixed), both loaded from example-robot-data
 URDFs, it measures in one run, on the same random states:
 
 * ``load_urdf`` (parsing and compiling the kernels);
-* ``inverse_dynamics`` on a batch (τ and every term, B(q)), compiled (numba;
+* ``inverse_dynamics`` on a batch (τ and every term, B(q)), compiled (C;
   in threads, one per core, and in one) and with the numpy kernels (the fallback
-  without numba, the in-run baseline of the compiled ones);
+  without a C compiler, the in-run baseline of the compiled ones);
 * Pinocchio called once per sample from Python: rnea + crba +
   computeGeneralizedGravity + nonLinearEffects (the same quantities), on the
   first ``--pinocchio-samples`` of the same states, and the same calls on a

@@ -152,7 +152,7 @@ def compare(model, pmodel, samples: int, pinocchio_samples: int, repeats: int,
     slow_single = single_latencies(slow, 20_000)
     pin_rate = count / pin_time
     operations = fast.operations
-    kind = 'compiled (numba)' if fast.compiled else 'NOT compiled (numba missing)'
+    kind = 'compiled (C)' if fast.compiled else 'NOT compiled (no C compiler)'
     print(f'  {operations} operations per sample; kernels {kind}; machine peak '
           f'(numpy multiply-add over 2^24 elements) {peak / 1e9:.2f} Gop/s')
     print(f'  {BASELINE}, rnea + crba + computeGeneralizedGravity + nonLinearEffects '
@@ -232,8 +232,8 @@ def command_startup(robot_args: list[str], joint_names: list[str], runs: int = 5
 
     The command as a user runs it (``python -m prr_dynamics_ros.tools.process_bag
     BAG OUT --quiet`` plus ``robot_args``), timed by this process from the
-    child's start to its exit: the interpreter, the imports (numba; scipy,
-    which the estimator imports anyway and numba's set-up imports too), the
+    child's start to its exit: the interpreter, the imports (scipy for the
+    estimator; ctypes and the kernels' library when compiled), the
     robot, 1000 samples and the output bag.  First on an empty cache
     directory (the start that compiles), then ``runs`` times each with the
     numpy kernels and from that cache, interleaved; medians.

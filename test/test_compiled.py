@@ -25,7 +25,6 @@ from prr_dynamics_ros.core import compiled
 from prr_dynamics_ros.core.rnea import CHUNK, InverseDynamics, THREADS_ENV
 from prr_dynamics_ros.core.urdf import load_urdf
 
-pytest.importorskip('numba')
 
 REPO = Path(__file__).resolve().parent.parent
 FIELDS = ('torque', 'inertia', 'coriolis', 'gravity', 'friction', 'mass_matrix')
@@ -73,6 +72,22 @@ def test_compiled_equals_the_numpy_kernels(robot):
         assert_same(one, SimpleNamespace(**{f: getattr(row, f)[0] for f in FIELDS}), rtol=0)
 
 
+def test_the_batch_kernel_refuses_arrays_it_cannot_read():
+    # The library reads raw memory: anything but C-ordered float64 of matching shapes
+    # is refused before the call (InverseDynamics converts before it calls).
+    kernels = InverseDynamics(load_robot().chain, compiled=True)._kernels.compiled
+    q = np.zeros((4, 3))
+    out = np.zeros((4, 24))
+    kernels.batch(q, q, q, out)
+    for args, error in (((np.asfortranarray(np.zeros((4, 3))), q, q, out), TypeError),
+                        ((q, q, q.astype(np.float32), out), TypeError),
+                        ((q, q, q, out[:, ::2]), TypeError),
+                        ((q, q, q[:3], out), ValueError),
+                        ((q, q, q, out[:3]), ValueError)):
+        with pytest.raises(error, match='batch takes'):
+            kernels.batch(*args)
+
+
 def test_empty_batch():
     fast = InverseDynamics(load_robot().chain, compiled=True)
     empty = np.zeros((0, 3))
@@ -116,21 +131,38 @@ def test_prr_single_samples_against_pinocchio_on_the_compiled_path():
                                    rtol=0, atol=1e-9)
 
 
-def test_fallback_when_asked_or_numba_missing(monkeypatch, caplog):
+def test_fallback_when_asked_or_the_compiler_missing(monkeypatch, caplog):
     monkeypatch.setenv(compiled.COMPILE_ENV, '0')
     assert not load_robot()._dynamics.compiled
     monkeypatch.setenv(compiled.COMPILE_ENV, '1')
     assert load_robot()._dynamics.compiled
-    # numba absent: the fallback, with one INFO line saying so.
-    monkeypatch.setitem(sys.modules, 'numba', None)
+    # No compiler: the fallback, with one INFO line saying so, and the Python Kalman loop.
+    monkeypatch.setenv(compiled.CC_ENV, 'no-such-cc --version')
     monkeypatch.setattr(compiled, '_fallback_reported', False)
     with caplog.at_level('INFO', logger=compiled.__name__):
         assert not load_robot()._dynamics.compiled
         assert not load_robot()._dynamics.compiled
     lines = [r for r in caplog.records if r.name == compiled.__name__]
     assert len(lines) == 1 and lines[0].levelname == 'INFO'
-    assert 'numba is not installed' in lines[0].getMessage()
-    with pytest.raises(RuntimeError, match='numba is not installed'):
+    assert "no C compiler: 'no-such-cc' not found" in lines[0].getMessage()
+    assert compiled.kalman_step(3) is None
+    with pytest.raises(RuntimeError, match='no C compiler'):
+        InverseDynamics(load_robot().chain, compiled=True)
+
+
+def test_a_failing_compiler_falls_back_with_its_message(monkeypatch, tmp_path, caplog):
+    # A compiler that runs and fails (here: cc given an option it rejects): a warning
+    # that quotes it, the numpy kernels, no library and no temporary file left.
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
+    monkeypatch.setenv(compiled.COMPILE_ENV, '1')
+    monkeypatch.setenv(compiled.CC_ENV, 'cc --no-such-option')
+    with caplog.at_level('WARNING', logger=compiled.__name__):
+        assert not load_robot(config_of(random_parameters(32)))._dynamics.compiled
+    [line] = [r for r in caplog.records if r.name == compiled.__name__]
+    assert 'compiling the dynamics kernels failed (cc exited with 1' in line.getMessage()
+    assert 'no-such-option' in line.getMessage()
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(RuntimeError, match='no-such-option'):
         InverseDynamics(load_robot().chain, compiled=True)
 
 
@@ -138,13 +170,12 @@ CHILD = '''
 import sys
 sys.path.insert(0, {repo!r})
 import prr_dynamics_ros
-assert 'numba' not in sys.modules, 'importing the package imported numba'
+assert 'prr_dynamics_ros.core.compiled' not in sys.modules, 'importing the package compiled'
 from prr_dynamics_ros.core import compiled, rnea
 model = prr_dynamics_ros.load_robot({config!r})
 kernels = model._dynamics._kernels.compiled
 model.inverse_dynamics(*[[[0.1, 0.2, 0.3]] * 2] * 3)
-batch_compiled = sum(kernels.batch.stats.cache_misses.values()) > 0
-print(kernels.compiled, batch_compiled, kernels.path)
+print(kernels.compiled, kernels.path)
 '''
 
 
@@ -154,27 +185,25 @@ def start_child(cache: Path, config: dict) -> subprocess.Popen:
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def finish(child: subprocess.Popen) -> tuple[bool, bool, Path]:
+def finish(child: subprocess.Popen) -> tuple[bool, Path]:
     out, err = child.communicate(timeout=300)
     assert child.returncode == 0, err
-    single, batch, path = out.split()
-    return single == 'True', batch == 'True', Path(path)
+    built, path = out.split()
+    return built == 'True', Path(path)
 
 
 def test_two_processes_at_once_then_a_third_loads_from_the_cache(tmp_path):
     # A robot this session has not compiled: two processes start together on an
     # empty cache, both compile (neither waits for the other) and both succeed;
-    # a third process loads the machine code without compiling.
+    # a third process loads the library without compiling.
     config = config_of(random_parameters(31))
     first = [start_child(tmp_path, config) for _ in range(2)]
     results = [finish(child) for child in first]
-    assert results[0][2] == results[1][2]
-    module = results[0][2]
-    assert module.parent == tmp_path and module.is_file()
-    assert not list(tmp_path.glob('.*.tmp')), 'a temporary file was left behind'
-    assert finish(start_child(tmp_path, config)) == (False, False, module)
-    for kernel in ('single', 'batch'):
-        assert list((tmp_path / '__pycache__').glob(f'{module.stem}.{kernel}-*.nbc'))
+    assert results[0][1] == results[1][1]
+    library = results[0][1]
+    assert library.parent == tmp_path and library.is_file() and library.suffix == '.so'
+    assert sorted(p.name for p in tmp_path.iterdir()) == [library.name], 'files left behind'
+    assert finish(start_child(tmp_path, config)) == (False, library)
 
 
 def test_cache_directory(monkeypatch, tmp_path):
@@ -238,26 +267,30 @@ def test_large_angles_and_nan_take_libm_sine_and_cosine():
         assert_same(one, slow(q[k], qd[k], qdd[k]))
 
 
-def test_sincos_within_one_ulp_of_libm():
-    import math
-    from numba import njit
+SINCOS_TEST = compiled.SINCOS + '''
+void both(int64_t count, const double *x, double *s, double *c)
+{
+    for (int64_t k = 0; k < count; k++) {
+        sincos_k(x[k], s + k, c + k);
+    }
+}
+'''
 
-    namespace = {'njit': njit, 'sin': math.sin, 'cos': math.cos,
-                 'LIMIT': compiled.SINCOS_LIMIT}
-    exec(compiled.SINCOS, namespace)
-    sincos = namespace['sincos']
 
-    @njit
-    def both(x, s, c):
-        for k in range(x.shape[0]):
-            s[k], c[k] = sincos(x[k])
+def test_sincos_within_one_ulp_of_libm(monkeypatch, tmp_path):
+    import ctypes
 
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
+    path, built = compiled.build(SINCOS_TEST, 'sincos')
+    assert built and compiled.build(SINCOS_TEST, 'sincos') == (path, False)
+    both = ctypes.CDLL(str(path)).both
+    both.argtypes = (ctypes.c_int64,) + (ctypes.c_void_p,) * 3
     rng = np.random.default_rng(8)
     x = np.concatenate([rng.uniform(-bound, bound, 200_000)
                         for bound in (1.0, 4.0, 100.0, compiled.SINCOS_LIMIT)]
                        + [np.arange(-64, 65) * (np.pi / 4), [0.0, -0.0, 5e-324, 1e-300]])
     s, c = np.empty_like(x), np.empty_like(x)
-    both(x, s, c)
+    both(len(x), x.ctypes.data, s.ctypes.data, c.ctypes.data)
     for got, function in ((s, math.sin), (c, math.cos)):
         expected = np.array([function(v) for v in x])
         ulps = np.abs(got - expected) / np.spacing(np.abs(expected))

@@ -157,8 +157,7 @@ class FloatKalman:
         self._velocity = FloatBackwardDifference()
         self._acceleration = FloatBackwardDifference()
         self._gains: dict[bool, list[tuple[float, ...]]] = {}
-        self._gain_arrays: dict[bool, np.ndarray] = {}
-        self._step = compiled.kalman_step()
+        self._step = compiled.kalman_step(len(self.position_noise))
         self.period = 0.0
         self.reset()
 
@@ -180,7 +179,8 @@ class FloatKalman:
                                 self.snap_noise[i])
                 gains.append(tuple(v for row in k for v in (row + [0.0])[:2]))
             self._gains[measured] = gains
-            self._gain_arrays[measured] = np.array(gains)
+            if self._step is not None:
+                self._step.gains[measured][...] = gains
         return self._gains[measured]
 
     def update(self, stamp_ns: int, q: list[float], qd: list[float] | None
@@ -202,8 +202,9 @@ class FloatKalman:
                 self.period, self._gains = period, {}
             self._mean = period
             self._state = [[a, b, c, 0.0] for a, b, c in zip(q, velocity, acceleration)]
-            if self._step is not None:  # the compiled step's state: rows of an array
-                self._state = np.array(self._state)
+            if self._step is not None:  # the compiled step's state: rows of its array
+                self._step.state[...] = self._state
+                self._state = self._step.state
             return list(velocity), list(acceleration)
         h = (stamp_ns - self._last) * 1e-9
         self._last = stamp_ns
@@ -218,9 +219,7 @@ class FloatKalman:
         gains = self._gain(qd is not None)
         if self._step is not None:
             n = len(q)
-            out = self._step(state, self._gain_arrays[qd is not None],
-                             np.array([*q, *qd] if qd is not None else q), h, qd is not None)
-            out = out.tolist()
+            out = self._step([*q, *qd] if qd is not None else q, h, qd is not None)
             return out[:n], out[n:]
         h2 = 0.5 * h * h
         h3 = h * h2 / 3.0

@@ -19,8 +19,8 @@ the terms.  Each term has its own oracle in the tests (a Lagrangian model,
 Pinocchio), and :func:`rnea_recursion` run directly gives τ in one pass.
 
 The algorithms are written once over scalars and traced (:mod:`.tracing`)
-into straight-line code per robot, compiled to machine code when numba is
-installed (:mod:`.compiled`: one sample, and a batch loop in threads over
+into straight-line code per robot, compiled to machine code when a C compiler
+is installed (:mod:`.compiled`: one sample, and a batch loop in threads over
 chunks), and else run on floats for one sample and on numpy arrays, chunk by
 chunk, for a batch.
 """
@@ -357,8 +357,8 @@ class InverseDynamics:
     """
     Inverse dynamics of one serial chain, compiled once, evaluated many times.
 
-    ``compiled``: ``None`` compiles the kernels to machine code when numba is
-    installed (:mod:`.compiled`, ``PRR_DYNAMICS_COMPILE=0`` forbids it) and
+    ``compiled``: ``None`` compiles the kernels to machine code when a C
+    compiler is installed (:mod:`.compiled`, ``PRR_DYNAMICS_COMPILE=0`` forbids it) and
     else runs them as Python/numpy; ``True`` requires the compiled kernels,
     ``False`` the Python/numpy ones.  Both give the same results to rounding.
     """
@@ -369,7 +369,7 @@ class InverseDynamics:
         self._shape = (chain.dof,)
         kernels = self._kernels.compiled
         self._compiled_single = kernels.single if kernels is not None else None
-        self._compiled_flat = kernels.flat if kernels is not None else None
+        self._compiled_values = kernels.values if kernels is not None else None
 
     @property
     def compiled(self) -> bool:
@@ -405,12 +405,11 @@ class InverseDynamics:
         """
         single = self._compiled_single
         if single is not None and out is None:
-            # The common live case, cheaply: three C-ordered float64 vectors (numba
-            # raises TypeError for any other array or an array-like).
+            # The common live case, cheaply: three float vectors (numpy arrays).
             try:
                 if q.shape == qd.shape == qdd.shape == self._shape:
                     return self._unpack(single(q, qd, qdd))
-            except (AttributeError, TypeError):
+            except (AttributeError, TypeError, ValueError):
                 pass
         n = self.chain.dof
         q, qd, qdd = (np.asarray(x, dtype=float) for x in (q, qd, qdd))
@@ -447,8 +446,8 @@ class InverseDynamics:
         returns τ, inertia, Coriolis, gravity and friction terms (n each),
         then B row-major (n²): the fields of :class:`Dynamics` in order.
         """
-        if self._compiled_flat is not None:
-            return self._compiled_flat(np.array([*q, *qd, *qdd])).tolist()
+        if self._compiled_values is not None:
+            return self._compiled_values([*q, *qd, *qdd])
         return list(self._kernels.single(*q, *qd, *qdd))
 
     def _unpack(self, out: np.ndarray) -> Dynamics:
@@ -459,7 +458,7 @@ class InverseDynamics:
 
     def _single(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> Dynamics:
         if self._compiled_single is not None:
-            return self._unpack(self._compiled_single(*map(np.ascontiguousarray, (q, qd, qdd))))
+            return self._unpack(self._compiled_single(q, qd, qdd))
         return self._unpack(np.array(self._kernels.single(*q.tolist(), *qd.tolist(),
                                                           *qdd.tolist())))
 
@@ -483,7 +482,7 @@ class InverseDynamics:
         # stalled by another process's load does not hold the others), each
         # loop running without the GIL.
         count = q.shape[0]
-        q, qd, qdd = (np.require(x, requirements=('C', 'W')) for x in (q, qd, qdd))
+        q, qd, qdd = (np.ascontiguousarray(x) for x in (q, qd, qdd))
         batch = self._kernels.compiled.batch
         starts = range(0, count, CHUNK)
 

@@ -9,8 +9,8 @@ rotations with zero entries, links without offsets) costs nothing at run time.
 :func:`compile_function` turns the record into a Python function, on floats
 (one sample, ``math.sin``) or on numpy arrays (a batch, numpy ufuncs, sine and
 cosine from tan(x/2) to within :data:`SIN_COS_ERROR`): one algorithm, two speeds.
-:mod:`.compiled` compiles the same straight-line code (:func:`straight_line`)
-to machine code when numba is installed; these functions are its fallback.
+:mod:`.compiled` writes the same straight-line code in C and compiles it to
+machine code when a C compiler is installed; these functions are its fallback.
 """
 
 from __future__ import annotations
