@@ -30,7 +30,8 @@
   <!-- rosbags (bag reading and writing) comes from PyPI: pip install rosbags -->
   <!-- pyarrow (Parquet output) comes from PyPI: pip install pyarrow; optional for clusters:
        pip install "dask[distributed]" (process_bag with a Dask scheduler) -->
-  <!-- numba (optional: compiled dynamics kernels) comes from PyPI: pip install numba -->
+  <!-- A C compiler (cc: gcc or clang, as any ROS workspace builds with; optional) compiles
+       the dynamics kernels at run time; without one the numpy kernels run -->
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
