@@ -80,14 +80,16 @@ class CompiledKernels:
         self._batch = library.kernel_batch
         self._batch.argtypes = (ctypes.c_int64,) + (ctypes.c_void_p,) * 4
         self._batch.restype = None
-        # One sample goes through two buffers of this object, under a lock.
-        self._x, self._y = np.zeros(3 * n), np.zeros(width)
-        self._addresses = (self._x.ctypes.data, self._y.ctypes.data)
+        # One sample goes through two buffers of this object, under a lock: its
+        # inputs a ctypes array (filled from a list fastest) seen as numpy too.
+        self._x = (ctypes.c_double * (3 * n))()
+        self._x_array, self._y = np.frombuffer(self._x), np.zeros(width)
+        self._addresses = (ctypes.addressof(self._x), self._y.ctypes.data)
         self._lock = threading.Lock()
 
     def single(self, q, qd, qdd) -> np.ndarray:
         """Return one sample's outputs (a new array) of three vectors of n values."""
-        n, x = self._n, self._x
+        n, x = self._n, self._x_array
         with self._lock:
             x[:n], x[n:2 * n], x[2 * n:] = q, qd, qdd
             self._single(*self._addresses)
@@ -129,9 +131,9 @@ class KalmanStep:
         self._n = n
         self.state = np.zeros((n, 4))
         self.gains = {False: np.zeros((n, 8)), True: np.zeros((n, 8))}
-        self._z, self._out = np.zeros(2 * n), np.zeros(2 * n)
-        self._addresses = {m: (n, self.state.ctypes.data, g.ctypes.data, self._z.ctypes.data)
-                           for m, g in self.gains.items()}
+        self._z, self._out = (ctypes.c_double * (2 * n))(), np.zeros(2 * n)
+        self._addresses = {m: (n, self.state.ctypes.data, g.ctypes.data,
+                               ctypes.addressof(self._z)) for m, g in self.gains.items()}
         self._out_address = self._out.ctypes.data
 
     def __call__(self, z: Sequence[float], h: float, measured: bool) -> list[float]:
