@@ -83,7 +83,8 @@ def test_the_batch_kernel_refuses_arrays_it_cannot_read():
                         ((q, q, q.astype(np.float32), out), TypeError),
                         ((q, q, q, out[:, ::2]), TypeError),
                         ((q, q, q[:3], out), ValueError),
-                        ((q, q, q, out[:3]), ValueError)):
+                        ((q, q, q, out[:3]), ValueError),
+                        ((q, q, q, np.zeros((4, 23))), ValueError)):
         with pytest.raises(error, match='batch takes'):
             kernels.batch(*args)
 

@@ -74,7 +74,7 @@ class CompiledKernels:
         self.path = path          #: the shared library in the cache directory
         self.compiled = compiled  #: this process compiled it (else it came from the cache)
         self.seconds = seconds    #: time spent compiling and loading it
-        self._n = n
+        self._n, self._width = n, width
         self._single = library.kernel_single
         self._single.argtypes, self._single.restype = (ctypes.c_void_p, ctypes.c_void_p), None
         self._batch = library.kernel_batch
@@ -107,8 +107,10 @@ class CompiledKernels:
         for array in (q, qd, qdd, out):
             if array.dtype != np.float64 or not array.flags.c_contiguous:
                 raise TypeError('batch takes C-ordered float64 arrays')
-        if not q.shape == qd.shape == qdd.shape == (out.shape[0], self._n):
-            raise ValueError(f'batch takes q, qd, qdd of shape (N, {self._n}) and out (N, ...)')
+        if not (q.shape == qd.shape == qdd.shape == (out.shape[0], self._n)
+                and out.shape[1:] == (self._width,)):
+            raise ValueError(f'batch takes q, qd, qdd of shape (N, {self._n}) and out of '
+                             f'shape (N, {self._width})')
         self._batch(q.shape[0], q.ctypes.data, qd.ctypes.data, qdd.ctypes.data, out.ctypes.data)
 
 
@@ -128,7 +130,6 @@ class KalmanStep:
         self._step.argtypes = (ctypes.c_int64,) + (ctypes.c_void_p,) * 3 + (
             ctypes.c_double, ctypes.c_int, ctypes.c_void_p)
         self._step.restype = None
-        self._n = n
         self.state = np.zeros((n, 4))
         self.gains = {False: np.zeros((n, 8)), True: np.zeros((n, 8))}
         self._z, self._out = (ctypes.c_double * (2 * n))(), np.zeros(2 * n)
