@@ -207,6 +207,23 @@ def test_two_processes_at_once_then_a_third_loads_from_the_cache(tmp_path):
     assert finish(start_child(tmp_path, config)) == (False, library)
 
 
+def test_the_cache_key_covers_the_source_and_the_compiler(monkeypatch, tmp_path):
+    # One library per source and compiler: the same pair loads what was built, another
+    # source or another compiler command line builds its own.
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
+    monkeypatch.setenv(compiled.CC_ENV, 'cc')
+    source = 'double twice(double x) { return 2.0 * x; }\n'
+    path, built = compiled.build(source, 'twice')
+    assert built and compiled.build(source, 'twice') == (path, False)
+    other, built = compiled.build(source.replace('2.0', '3.0'), 'twice')
+    assert built and other != path
+    monkeypatch.setenv(compiled.CC_ENV, 'cc -g0')
+    third, built = compiled.build(source, 'twice')
+    assert built and third not in (path, other)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        p.name for p in (path, other, third))
+
+
 def test_cache_directory(monkeypatch, tmp_path):
     monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path / 'kernels'))
     assert compiled.cache_directory() == tmp_path / 'kernels'
