@@ -469,13 +469,7 @@ def test_interrupt_leaves_nothing(tmp_path, long_bag, signum, code, word):
     time.sleep(0.2)
     child.send_signal(signum)
     stdout, stderr = child.communicate(timeout=60)
-    # Under load, after main() has handled the KeyboardInterrupt and returned 130, the
-    # interpreter sometimes still ends itself with SIGINT at exit (-2; a shell shows 130
-    # for both), as it does for an unhandled KeyboardInterrupt: about 7 runs in 12 with
-    # both cores busy, never on an idle machine; the cause is not pinned down. Both are
-    # an interrupted exit: what is asserted is the message and that nothing is left.
-    interrupted = (code, -signum) if signum == signal.SIGINT else (code,)
-    assert child.returncode in interrupted, stderr
+    assert child.returncode == code, stderr
     assert stderr == f"process_bag: {word}; nothing written to '{output}'\n"
     assert list(tmp_path.iterdir()) == []
 

@@ -1,10 +1,13 @@
-"""Command-line parts shared by the offline tools: which robot to compute, how errors end."""
+"""Command-line parts shared by the offline tools: which robot, how errors and signals end."""
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any, Callable, Iterator
 
 from ..core.model import (ConfigError, default_config_path, load_robot, read_parameters,
                           RobotModel)
@@ -86,3 +89,41 @@ def report_error(prog: str, error: Exception) -> int:
         text = str(error)
     print(f'{prog}: error: {text}', file=sys.stderr)
     return 2 if isinstance(error, ConfigError) else 1
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT during a tool's work (:func:`stop_signals`)."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, handled as an interrupt so that temporary files are removed."""
+
+
+def raise_stop(signum: int, frame: Any) -> None:
+    """Raise :class:`Terminated` for SIGTERM, else :class:`Interrupted`."""
+    raise Terminated() if signum == signal.SIGTERM else Interrupted()
+
+
+@contextmanager
+def stop_signals(handler: Callable[[int, Any], None] = raise_stop) -> Iterator[None]:
+    """
+    Within the block, SIGINT and SIGTERM go to ``handler``, which raises a KeyboardInterrupt.
+
+    Not Python's own SIGINT handler: it raises KeyboardInterrupt itself, and
+    CPython marks that exact type as unhandled when it leaves an ``exec`` of
+    a string (scipy's array_api_compat runs one while it is imported), after
+    which ``python -m`` ends the process by SIGINT at exit, although the tool
+    handled the interrupt, printed its line and cleaned up.  The subclasses
+    :class:`Interrupted` and :class:`Terminated` are not marked.  A signal
+    that is ignored (``nohup``) stays ignored; the handlers before are
+    restored after the block.
+    """
+    previous = {signum: signal.signal(signum, handler)
+                for signum in (signal.SIGINT, signal.SIGTERM)
+                if signal.getsignal(signum) is not signal.SIG_IGN}
+    try:
+        yield
+    finally:
+        for signum, before in previous.items():
+            if before is not None:
+                signal.signal(signum, before)

@@ -50,8 +50,8 @@ from urllib.parse import quote
 import numpy as np
 
 from . import process_bag
-from .cli import add_robot_arguments, robot_from_arguments
-from .process_bag import _Staged, _Terminated, process
+from .cli import add_robot_arguments, raise_stop, robot_from_arguments, stop_signals, Terminated
+from .process_bag import _Staged, process
 from ..core.model import ConfigError, RobotModel
 from ..core.rnea import THREADS_ENV
 from ..io import bags
@@ -367,7 +367,7 @@ def _stop_once(signum: int, frame: object) -> None:
     """Stop at the first SIGINT or SIGTERM, ignoring further ones so the clean-up runs whole."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    raise _Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()
+    raise_stop(signum, frame)
 
 
 def _pool_run(job: Job) -> dict:
@@ -375,7 +375,7 @@ def _pool_run(job: Job) -> dict:
     signal.signal(signal.SIGTERM, _stop_once)
     try:
         return run_job(job)
-    except _Terminated:
+    except Terminated:
         os._exit(143)
     finally:
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
@@ -693,34 +693,29 @@ def main_many(argv: Sequence[str] | None = None) -> int:
     began = time.perf_counter()
     results: dict[str, dict] = {}
     jobs: list[Job] = []
-    previous = {signum: signal.signal(signum, _stop_once)   # a signal ignored stays so
-                for signum in (signal.SIGINT, signal.SIGTERM)
-                if signal.getsignal(signum) is not signal.SIG_IGN}
-    try:
-        robot = _robot_options(args)
-        files = _robot_files(robot)
-        options = process_bag.processing_options(args, robot_model(robot, files).dof)
-        jobs = _jobs(args, robot, files, options)
-        _run(args, jobs, results)
-    except ConfigError as error:
-        print(f'{PROG}: error: {error}', file=sys.stderr)
-        return 2
-    except FleetError as error:
-        print(f'{PROG}: error: {error}', file=sys.stderr)
-        return error.code
-    except OSError as error:
-        print(f'{PROG}: error: {_describe(error)}', file=sys.stderr)
-        return 1
-    except KeyboardInterrupt as interrupt:
-        terminated = isinstance(interrupt, _Terminated)
-        done = sum(marker_path(Path(job.output_dir), job.name).exists() for job in jobs)
-        print(f'{PROG}: {"terminated" if terminated else "interrupted"}; {done} of '
-              f'{len(jobs)} bags complete in {str(args.output_dir)!r}, nothing written for '
-              'the others (run again to finish)', file=sys.stderr)
-        return 143 if terminated else 130
-    finally:
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
+    with stop_signals(_stop_once):
+        try:
+            robot = _robot_options(args)
+            files = _robot_files(robot)
+            options = process_bag.processing_options(args, robot_model(robot, files).dof)
+            jobs = _jobs(args, robot, files, options)
+            _run(args, jobs, results)
+        except ConfigError as error:
+            print(f'{PROG}: error: {error}', file=sys.stderr)
+            return 2
+        except FleetError as error:
+            print(f'{PROG}: error: {error}', file=sys.stderr)
+            return error.code
+        except OSError as error:
+            print(f'{PROG}: error: {_describe(error)}', file=sys.stderr)
+            return 1
+        except KeyboardInterrupt as interrupt:
+            terminated = isinstance(interrupt, Terminated)
+            done = sum(marker_path(Path(job.output_dir), job.name).exists() for job in jobs)
+            print(f'{PROG}: {"terminated" if terminated else "interrupted"}; {done} of '
+                  f'{len(jobs)} bags complete in {str(args.output_dir)!r}, nothing written for '
+                  'the others (run again to finish)', file=sys.stderr)
+            return 143 if terminated else 130
     ordered = [results[job.name] for job in jobs]
     failed = [r for r in ordered if r['status'] == 'failed']
     if not args.quiet:

@@ -25,7 +25,7 @@ from matplotlib.figure import Figure
 
 from .. import schema
 from ..io.bags import BagError, JointStateDecoder, check_topic, open_reader, read_chunks
-from .cli import add_robot_arguments, robot_from_arguments
+from .cli import add_robot_arguments, robot_from_arguments, stop_signals, Terminated
 from ..core.model import ConfigError, load_robot, RobotModel
 from ..schema import force_unit, namespace_of, OUTPUT_NAMESPACE, output_topic
 
@@ -252,28 +252,32 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not output.parent.is_dir():
         print(f'{PROG}: error: directory {str(output.parent)!r} does not exist', file=sys.stderr)
         return 1
-    handle, name = tempfile.mkstemp(prefix=f'.{output.stem}.', suffix=f'.partial{output.suffix}',
-                                    dir=output.parent)
-    os.close(handle)
-    staged = Path(name)
-    staged.chmod(0o666 & ~_umask())
-    try:
-        plot_bag(args.bag, staged, args.joint, robot_from_arguments(args), args.namespace)
-        os.replace(staged, output)
-    except BagError as error:
-        print(f'{PROG}: error: {error}', file=sys.stderr)
-        return 1
-    except (ConfigError, ValueError) as error:
-        print(f'{PROG}: error: {error}', file=sys.stderr)
-        return 2
-    except OSError as error:
-        print(f'{PROG}: error: {error}', file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print(f'{PROG}: interrupted', file=sys.stderr)
-        return 130
-    finally:
-        staged.unlink(missing_ok=True)
+    staged: Path | None = None
+    with stop_signals():
+        try:
+            handle, name = tempfile.mkstemp(prefix=f'.{output.stem}.',
+                                            suffix=f'.partial{output.suffix}', dir=output.parent)
+            os.close(handle)
+            staged = Path(name)
+            staged.chmod(0o666 & ~_umask())
+            plot_bag(args.bag, staged, args.joint, robot_from_arguments(args), args.namespace)
+            os.replace(staged, output)
+        except BagError as error:
+            print(f'{PROG}: error: {error}', file=sys.stderr)
+            return 1
+        except (ConfigError, ValueError) as error:
+            print(f'{PROG}: error: {error}', file=sys.stderr)
+            return 2
+        except OSError as error:
+            print(f'{PROG}: error: {error}', file=sys.stderr)
+            return 1
+        except KeyboardInterrupt as interrupt:
+            terminated = isinstance(interrupt, Terminated)
+            print(f'{PROG}: {"terminated" if terminated else "interrupted"}', file=sys.stderr)
+            return 143 if terminated else 130
+        finally:
+            if staged is not None:
+                staged.unlink(missing_ok=True)
     print(f'{PROG}: wrote {output}')
     return 0
 

@@ -22,7 +22,6 @@ import math
 import os
 import re
 import shutil
-import signal
 import sys
 import tempfile
 import time
@@ -38,7 +37,8 @@ from ..io import bags
 from ..io.bags import BagError, DynamicsBagWriter, io_path, JointStateBag, JointStates
 from ..io.parquet import ParquetSampleWriter
 from ..io.sinks import SampleSink
-from .cli import add_robot_arguments, report_error, robot_from_arguments
+from .cli import (add_robot_arguments, report_error, robot_from_arguments, stop_signals,
+                  Terminated)
 from ..core.estimation import (ChunkedDerivatives, encoder_resolution, MAX_GAP,
                                OFFLINE_METHODS, VELOCITY_NOISE)
 from ..core.external import (COLLISION_DURATION, COLLISION_FILTER, COLLISION_HOLD,
@@ -502,14 +502,6 @@ def _progress_bar(total: int, quiet: bool):
     return tqdm(total=total, unit='msg', unit_scale=True, desc=PROG, leave=False)
 
 
-class _Terminated(KeyboardInterrupt):
-    """SIGTERM, handled as an interrupt so that temporary files are removed."""
-
-
-def _terminate(signum: int, frame: object) -> None:
-    raise _Terminated()
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line tool; return the exit code (many bags: :mod:`.fleet`)."""
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -532,46 +524,47 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     staged = _Staged()
     bar = None
-    previous = signal.signal(signal.SIGTERM, _terminate)
-    try:
-        _check_paths(args)
-        with JointStateBag(args.input, args.topic) as bag:
-            total = bag.message_count
-        output = staged.directory(args.output)
-        bar = _progress_bar(total, args.quiet)
-        csv_path = staged.file(args.csv) if args.csv else None
-        parquet_path = staged.file(args.parquet) if args.parquet else None
-        with (open(csv_path, 'w', encoding='utf-8', newline='') if csv_path
-              else nullcontext()) as csv, \
-                (ParquetSampleWriter(parquet_path, model.joint_names, published_terms(model),
-                                     [joint.type for joint in model.chain.joints])
-                 if parquet_path else nullcontext()) as parquet:
-            summary = process(args.input, output, model, topic=args.topic,
-                              storage=args.storage, csv=csv,
-                              progress=bar.update if bar is not None else None,
-                              namespace=args.namespace, sinks=[parquet] if parquet else (),
-                              **options)
-        if bar is not None:
-            bar.close()
-            bar = None
-        if args.plot is not None:
-            from .plot_dynamics import plot_bag
-            plot_bag(output, staged.file(args.plot), model=model,
-                     namespace=args.namespace)
-        staged.commit()
-    except (BagError, ConfigError, OSError) as error:
-        return report_error(PROG, error)
-    except KeyboardInterrupt as interrupt:
-        if bar is not None:
-            bar.close()
-        print(f'{PROG}: {"terminated" if isinstance(interrupt, _Terminated) else "interrupted"}'
-              f'; nothing written to {str(args.output)!r}', file=sys.stderr)
-        return 143 if isinstance(interrupt, _Terminated) else 130
-    finally:
-        if bar is not None:
-            bar.close()
-        staged.discard()
-        signal.signal(signal.SIGTERM, previous)
+    with stop_signals():
+        try:
+            _check_paths(args)
+            with JointStateBag(args.input, args.topic) as bag:
+                total = bag.message_count
+            output = staged.directory(args.output)
+            bar = _progress_bar(total, args.quiet)
+            csv_path = staged.file(args.csv) if args.csv else None
+            parquet_path = staged.file(args.parquet) if args.parquet else None
+            with (open(csv_path, 'w', encoding='utf-8', newline='') if csv_path
+                  else nullcontext()) as csv, \
+                    (ParquetSampleWriter(parquet_path, model.joint_names,
+                                         published_terms(model),
+                                         [joint.type for joint in model.chain.joints])
+                     if parquet_path else nullcontext()) as parquet:
+                summary = process(args.input, output, model, topic=args.topic,
+                                  storage=args.storage, csv=csv,
+                                  progress=bar.update if bar is not None else None,
+                                  namespace=args.namespace, sinks=[parquet] if parquet else (),
+                                  **options)
+            if bar is not None:
+                bar.close()
+                bar = None
+            if args.plot is not None:
+                from .plot_dynamics import plot_bag
+                plot_bag(output, staged.file(args.plot), model=model,
+                         namespace=args.namespace)
+            staged.commit()
+        except (BagError, ConfigError, OSError) as error:
+            return report_error(PROG, error)
+        except KeyboardInterrupt as interrupt:
+            if bar is not None:
+                bar.close()
+            terminated = isinstance(interrupt, Terminated)
+            print(f'{PROG}: {"terminated" if terminated else "interrupted"}; nothing written '
+                  f'to {str(args.output)!r}', file=sys.stderr)
+            return 143 if terminated else 130
+        finally:
+            if bar is not None:
+                bar.close()
+            staged.discard()
     if not args.quiet:
         print(summary.line(args.output, args.storage))
     return 0
