@@ -1,28 +1,48 @@
 """
-process_bag's main, interrupted while a library runs an ``exec`` of a string.
+A tool's main, stopped by a signal while a library runs an ``exec`` of a string.
 
-Run as ``python -m interrupt_in_exec BAG OUT [options]`` (the test directory and
-the repository on ``PYTHONPATH``).  The work inside main is replaced by what
-scipy's ``array_api_compat`` does while it is imported, ``exec('from numpy import
-*')``, with a SIGINT arriving during it: CPython marks a KeyboardInterrupt that
-leaves such an ``exec`` as unhandled and, under ``python -m``, ends the process
-by SIGINT at exit even though main handled it.  Both forms of the command are
-covered: one bag (``process``) and many (``--output-dir``, the fleet's runner).
+Run as ``python -m interrupt_in_exec TOOL ARGS...`` with the test directory and
+the repository on ``PYTHONPATH``, and ``STOP_SIGNAL`` (``INT``, the default, or
+``TERM``) in the environment.  The tool's work is replaced by what scipy's
+``array_api_compat`` does while it is imported, ``exec('from numpy import *')``,
+with the signal arriving during it: CPython marks a plain KeyboardInterrupt
+that leaves such an ``exec`` as unhandled and, under ``python -m``, ends the
+process by SIGINT at exit even though main handled it.  Where the work writes
+an output (plot_dynamics' figure), half of it is written first, to its staged
+path.
 """
 
+import os
+import signal
 import sys
 
-from prr_dynamics_ros.tools import fleet, process_bag
+from prr_dynamics_ros.tools import (compare_effort, fleet, identify_friction, plot_dynamics,
+                                    process_bag, symbolic)
 
-LIBRARY = 'import os, signal, time\nos.kill(os.getpid(), signal.SIGINT)\ntime.sleep(30)\n'
+SIGNAL = getattr(signal, 'SIG' + os.environ.get('STOP_SIGNAL', 'INT'))
+LIBRARY = f'import os, time\nos.kill(os.getpid(), {int(SIGNAL)})\ntime.sleep(30)\n'
 
 
 def interrupted_work(*args, **kwargs):
     exec(LIBRARY)
 
 
-process_bag.process = interrupted_work
-fleet._run = interrupted_work
+def half_written_figure(bag, output, *args, **kwargs):
+    with open(output, 'wb') as stream:
+        stream.write(b'\x89PNG half a figure')
+    exec(LIBRARY)
+
+
+TOOLS = {
+    'process_bag': (process_bag, [(process_bag, 'process'), (fleet, '_run')]),
+    'plot_dynamics': (plot_dynamics, [(plot_dynamics, 'plot_bag')]),
+    'compare_effort': (compare_effort, [(compare_effort, 'load_effort')]),
+    'identify_friction': (identify_friction, [(identify_friction, 'identify')]),
+    'symbolic': (symbolic, [(symbolic, 'derive')]),
+}
 
 if __name__ == '__main__':
-    sys.exit(process_bag.main())
+    tool, patches = TOOLS[sys.argv.pop(1)]
+    for module, name in patches:
+        setattr(module, name, half_written_figure if name == 'plot_bag' else interrupted_work)
+    sys.exit(tool.main())

@@ -474,26 +474,6 @@ def test_interrupt_leaves_nothing(tmp_path, long_bag, signum, code, word):
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize('many', [False, True])
-def test_an_interrupt_inside_a_library_exec_still_exits_130(tmp_path, trajectory_bags, many):
-    # The interrupt lands while a library exec()s a string (as scipy does on import):
-    # the exit is 130 with the one line, not death by SIGINT after the message.
-    output = tmp_path / 'out'
-    target = ['--output-dir', str(output)] if many else [str(output)]
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO / 'test'), str(REPO)]))
-    result = subprocess.run([sys.executable, '-m', 'interrupt_in_exec',
-                             str(trajectory_bags['mcap']), *target], env=env,
-                            capture_output=True, text=True, timeout=60)
-    assert result.returncode == 130, result.stderr
-    if many:
-        assert result.stderr == (f"process_bag: interrupted; 0 of 1 bags complete in "
-                                 f"'{output}', nothing written for the others (run again "
-                                 "to finish)\n")
-    else:
-        assert result.stderr == f"process_bag: interrupted; nothing written to '{output}'\n"
-        assert list(tmp_path.iterdir()) == []
-
-
 def test_progress_bar_on_a_terminal_only(tmp_path, trajectory_bags):
     shown = run_on_terminal(trajectory_bags['mcap'], tmp_path / 'a')
     assert b'process_bag:   0%|' in shown and b'msg/s]' in shown

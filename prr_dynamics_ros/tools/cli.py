@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import os
+import shutil
 import signal
 import sys
+import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable, Iterator
@@ -91,6 +94,61 @@ def report_error(prog: str, error: Exception) -> int:
     return 2 if isinstance(error, ConfigError) else 1
 
 
+class Staged:
+    """
+    Files and directories written under temporary names, renamed into place at the end.
+
+    A tool writes each output to the path :meth:`file` or :meth:`directory`
+    returns, calls :meth:`commit` once all are complete and :meth:`discard`
+    in a ``finally``: after an error or a signal nothing is left, not even a
+    half-written file, and what was there before stays.
+    """
+
+    def __init__(self) -> None:
+        self._items: list[tuple[Path, Path]] = []
+        self._cleanup: list[Path] = []
+
+    def directory(self, target: Path) -> Path:
+        """Return a path to write ``target`` to: inside a fresh directory beside it."""
+        holder = Path(tempfile.mkdtemp(prefix=f'.{target.name}.', suffix='.partial',
+                                       dir=target.parent))
+        self._cleanup.append(holder)
+        staged = holder / target.name
+        self._items.append((staged, target))
+        return staged
+
+    def file(self, target: Path) -> Path:
+        """Return a temporary file path beside ``target`` (same suffix)."""
+        handle, name = tempfile.mkstemp(prefix=f'.{target.stem}.',
+                                        suffix=f'.partial{target.suffix}', dir=target.parent)
+        os.close(handle)
+        staged = Path(name)
+        mask = os.umask(0)
+        os.umask(mask)
+        staged.chmod(0o666 & ~mask)
+        self._cleanup.append(staged)
+        self._items.append((staged, target))
+        return staged
+
+    def commit(self) -> None:
+        """Move every staged item to its target, replacing what is there."""
+        for staged, target in self._items:
+            if target.exists() or target.is_symlink():
+                trash = Path(tempfile.mkdtemp(prefix=f'.{target.name}.', suffix='.old',
+                                              dir=target.parent))
+                self._cleanup.append(trash)
+                os.replace(target, trash / target.name)
+            os.replace(staged, target)
+
+    def discard(self) -> None:
+        """Remove every temporary path left (all of them after a failure)."""
+        for path in reversed(self._cleanup):
+            if path.is_dir() and not path.is_symlink():
+                shutil.rmtree(path, ignore_errors=True)
+            elif path.exists():
+                path.unlink()
+
+
 class Interrupted(KeyboardInterrupt):
     """SIGINT during a tool's work (:func:`stop_signals`)."""
 
@@ -127,3 +185,11 @@ def stop_signals(handler: Callable[[int, Any], None] = raise_stop) -> Iterator[N
         for signum, before in previous.items():
             if before is not None:
                 signal.signal(signum, before)
+
+
+def report_stop(prog: str, interrupt: KeyboardInterrupt, outcome: str = '') -> int:
+    """Print the tool's one line for a stop signal (and ``outcome``); return 143 or 130."""
+    terminated = isinstance(interrupt, Terminated)
+    print(f'{prog}: {"terminated" if terminated else "interrupted"}'
+          + (f'; {outcome}' if outcome else ''), file=sys.stderr)
+    return 143 if terminated else 130

@@ -50,8 +50,9 @@ from urllib.parse import quote
 import numpy as np
 
 from . import process_bag
-from .cli import add_robot_arguments, raise_stop, robot_from_arguments, stop_signals, Terminated
-from .process_bag import _Staged, process
+from .cli import (add_robot_arguments, raise_stop, report_stop, robot_from_arguments, Staged,
+                  stop_signals, Terminated)
+from .process_bag import process
 from ..core.model import ConfigError, RobotModel
 from ..core.rnea import THREADS_ENV
 from ..io import bags
@@ -312,7 +313,7 @@ def run_job(job: Job) -> dict:
     directory = Path(job.output_dir)
     marker = marker_path(directory, job.name)
     paths = _outputs(job)
-    staged = _Staged()
+    staged = Staged()
     result = _result(job, 'failed')
     try:
         model = robot_model(job.robot, job.robot_files)
@@ -710,12 +711,10 @@ def main_many(argv: Sequence[str] | None = None) -> int:
             print(f'{PROG}: error: {_describe(error)}', file=sys.stderr)
             return 1
         except KeyboardInterrupt as interrupt:
-            terminated = isinstance(interrupt, Terminated)
             done = sum(marker_path(Path(job.output_dir), job.name).exists() for job in jobs)
-            print(f'{PROG}: {"terminated" if terminated else "interrupted"}; {done} of '
-                  f'{len(jobs)} bags complete in {str(args.output_dir)!r}, nothing written for '
-                  'the others (run again to finish)', file=sys.stderr)
-            return 143 if terminated else 130
+            return report_stop(PROG, interrupt, f'{done} of {len(jobs)} bags complete in '
+                               f'{str(args.output_dir)!r}, nothing written for the others '
+                               '(run again to finish)')
     ordered = [results[job.name] for job in jobs]
     failed = [r for r in ordered if r['status'] == 'failed']
     if not args.quiet:

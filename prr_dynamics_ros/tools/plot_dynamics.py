@@ -12,9 +12,7 @@ API (no pyplot, no display): works headless.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -25,7 +23,7 @@ from matplotlib.figure import Figure
 
 from .. import schema
 from ..io.bags import BagError, JointStateDecoder, check_topic, open_reader, read_chunks
-from .cli import add_robot_arguments, robot_from_arguments, stop_signals, Terminated
+from .cli import add_robot_arguments, report_stop, robot_from_arguments, Staged, stop_signals
 from ..core.model import ConfigError, load_robot, RobotModel
 from ..schema import force_unit, namespace_of, OUTPUT_NAMESPACE, output_topic
 
@@ -215,12 +213,6 @@ def plot_bag(bag: str | Path, output: str | Path | None = None, joint: int | Non
     return figure
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
 def _default_output(bag: Path) -> Path:
     return bag.parent / f'{bag.name.rstrip("/") or "bag"}_dynamics.png'
 
@@ -252,16 +244,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not output.parent.is_dir():
         print(f'{PROG}: error: directory {str(output.parent)!r} does not exist', file=sys.stderr)
         return 1
-    staged: Path | None = None
+    staged = Staged()
     with stop_signals():
         try:
-            handle, name = tempfile.mkstemp(prefix=f'.{output.stem}.',
-                                            suffix=f'.partial{output.suffix}', dir=output.parent)
-            os.close(handle)
-            staged = Path(name)
-            staged.chmod(0o666 & ~_umask())
-            plot_bag(args.bag, staged, args.joint, robot_from_arguments(args), args.namespace)
-            os.replace(staged, output)
+            plot_bag(args.bag, staged.file(output), args.joint, robot_from_arguments(args),
+                     args.namespace)
+            staged.commit()
         except BagError as error:
             print(f'{PROG}: error: {error}', file=sys.stderr)
             return 1
@@ -272,12 +260,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f'{PROG}: error: {error}', file=sys.stderr)
             return 1
         except KeyboardInterrupt as interrupt:
-            terminated = isinstance(interrupt, Terminated)
-            print(f'{PROG}: {"terminated" if terminated else "interrupted"}', file=sys.stderr)
-            return 143 if terminated else 130
+            return report_stop(PROG, interrupt, f'nothing written to {str(output)!r}')
         finally:
-            if staged is not None:
-                staged.unlink(missing_ok=True)
+            staged.discard()
     print(f'{PROG}: wrote {output}')
     return 0
 

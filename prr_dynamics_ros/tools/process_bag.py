@@ -19,11 +19,8 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import re
-import shutil
 import sys
-import tempfile
 import time
 from collections import Counter
 from contextlib import nullcontext
@@ -37,8 +34,8 @@ from ..io import bags
 from ..io.bags import BagError, DynamicsBagWriter, io_path, JointStateBag, JointStates
 from ..io.parquet import ParquetSampleWriter
 from ..io.sinks import SampleSink
-from .cli import (add_robot_arguments, report_error, robot_from_arguments, stop_signals,
-                  Terminated)
+from .cli import (add_robot_arguments, report_error, report_stop, robot_from_arguments,
+                  Staged, stop_signals)
 from ..core.estimation import (ChunkedDerivatives, encoder_resolution, MAX_GAP,
                                OFFLINE_METHODS, VELOCITY_NOISE)
 from ..core.external import (COLLISION_DURATION, COLLISION_FILTER, COLLISION_HOLD,
@@ -298,54 +295,6 @@ def _too_few(topic: str, source: str | Path, summary: Summary, joint_names: Sequ
 
 # -------------------------------------------------------------------------- CLI
 
-class _Staged:
-    """Files and directories written under temporary names, renamed into place at the end."""
-
-    def __init__(self) -> None:
-        self._items: list[tuple[Path, Path]] = []
-        self._cleanup: list[Path] = []
-
-    def directory(self, target: Path) -> Path:
-        """Return a path to write ``target`` to: inside a fresh directory beside it."""
-        holder = Path(tempfile.mkdtemp(prefix=f'.{target.name}.', suffix='.partial',
-                                       dir=target.parent))
-        self._cleanup.append(holder)
-        staged = holder / target.name
-        self._items.append((staged, target))
-        return staged
-
-    def file(self, target: Path) -> Path:
-        """Return a temporary file path beside ``target`` (same suffix)."""
-        handle, name = tempfile.mkstemp(prefix=f'.{target.stem}.',
-                                        suffix=f'.partial{target.suffix}', dir=target.parent)
-        os.close(handle)
-        staged = Path(name)
-        mask = os.umask(0)
-        os.umask(mask)
-        staged.chmod(0o666 & ~mask)
-        self._cleanup.append(staged)
-        self._items.append((staged, target))
-        return staged
-
-    def commit(self) -> None:
-        """Move every staged item to its target, replacing what is there."""
-        for staged, target in self._items:
-            if target.exists() or target.is_symlink():
-                trash = Path(tempfile.mkdtemp(prefix=f'.{target.name}.', suffix='.old',
-                                              dir=target.parent))
-                self._cleanup.append(trash)
-                os.replace(target, trash / target.name)
-            os.replace(staged, target)
-
-    def discard(self) -> None:
-        """Remove every temporary path left (all of them after a failure)."""
-        for path in reversed(self._cleanup):
-            if path.is_dir() and not path.is_symlink():
-                shutil.rmtree(path, ignore_errors=True)
-            elif path.exists():
-                path.unlink()
-
-
 def add_processing_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of how samples are processed (estimator, effort), shared by the fleet."""
     parser.add_argument('--estimator', choices=OFFLINE_METHODS, default=OFFLINE_METHODS[0],
@@ -522,7 +471,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as error:
         print(f'{PROG}: error: {error}', file=sys.stderr)
         return 2
-    staged = _Staged()
+    staged = Staged()
     bar = None
     with stop_signals():
         try:
@@ -557,10 +506,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         except KeyboardInterrupt as interrupt:
             if bar is not None:
                 bar.close()
-            terminated = isinstance(interrupt, Terminated)
-            print(f'{PROG}: {"terminated" if terminated else "interrupted"}; nothing written '
-                  f'to {str(args.output)!r}', file=sys.stderr)
-            return 143 if terminated else 130
+            return report_stop(PROG, interrupt, f'nothing written to {str(args.output)!r}')
         finally:
             if bar is not None:
                 bar.close()

@@ -32,7 +32,6 @@ import json
 import os
 from pathlib import Path
 import sys
-import tempfile
 from typing import Any, Callable, Mapping, Sequence, TextIO
 
 import numpy as np
@@ -43,6 +42,7 @@ from ..core.model import (ConfigError, default_config_path, R_1_0, read_paramete
                           validate_parameters)
 from ..core.node_settings import node_only_parameters
 from ..core.robot_source import payload, PAYLOAD_PARAMETERS, URDF_PARAMETERS
+from .cli import report_stop, Staged, stop_signals
 
 Q = sp.symbols('q1:4')
 QD = sp.symbols('qd1:4')
@@ -564,19 +564,6 @@ def render_markdown(form: ClosedForm, lines: Sequence[str]) -> str:
     return '\n'.join(out)
 
 
-def _write_atomically(path: str, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file: never half-written."""
-    target = Path(path)
-    handle, temporary = tempfile.mkstemp(dir=target.parent or '.', prefix=f'.{target.name}.')
-    try:
-        with os.fdopen(handle, 'w', encoding='utf-8') as stream:
-            stream.write(text)
-        os.replace(temporary, target)
-    except BaseException:
-        os.unlink(temporary)
-        raise
-
-
 def main(argv: Sequence[str] | None = None, out: TextIO | None = None) -> int:
     """Print the closed forms; exit 2 with a message on a bad config or option."""
     out = sys.stdout if out is None else out
@@ -615,26 +602,36 @@ def main(argv: Sequence[str] | None = None, out: TextIO | None = None) -> int:
             *node_only_parameters(), *URDF_PARAMETERS, *PAYLOAD_PARAMETERS})
     except ConfigError as error:
         parser.exit(2, f'symbolic: error: {error}\n')
-    failed = [name for name, ok in derive().checks if not ok]
-    if failed:
-        parser.exit(1, f'symbolic: error: derivation check failed: {failed[0]}\n')
-    form = closed_form(numeric_values(parameters) if args.numeric else None)
-    lines = header(parameters, args.numeric, os.fspath(source))
-    if args.format == 'json':
-        text = render_json(form)
-    elif args.format == 'latex':
-        text = render_latex(form, lines)
-    elif args.format == 'markdown':
-        text = render_markdown(form, lines)
-    else:
-        text = render_text(form, lines, cse=args.cse)
-    if args.output:
+    staged = Staged()
+    with stop_signals():
         try:
-            _write_atomically(args.output, text)
-        except OSError as error:
-            parser.exit(2, f'symbolic: error: cannot write {args.output!r}: {error.strerror}\n')
-    else:
-        out.write(text)
+            failed = [name for name, ok in derive().checks if not ok]
+            if failed:
+                parser.exit(1, f'symbolic: error: derivation check failed: {failed[0]}\n')
+            form = closed_form(numeric_values(parameters) if args.numeric else None)
+            lines = header(parameters, args.numeric, os.fspath(source))
+            if args.format == 'json':
+                text = render_json(form)
+            elif args.format == 'latex':
+                text = render_latex(form, lines)
+            elif args.format == 'markdown':
+                text = render_markdown(form, lines)
+            else:
+                text = render_text(form, lines, cse=args.cse)
+            if args.output:
+                try:
+                    staged.file(Path(args.output)).write_text(text, encoding='utf-8')
+                    staged.commit()
+                except OSError as error:
+                    parser.exit(2, f'symbolic: error: cannot write {args.output!r}: '
+                                   f'{error.strerror}\n')
+            else:
+                out.write(text)
+        except KeyboardInterrupt as interrupt:
+            return report_stop('symbolic', interrupt,
+                               'nothing written' if args.output else '')
+        finally:
+            staged.discard()
     if args.format == 'json':
         for line in lines:
             if line.startswith(('note:', 'check:')):

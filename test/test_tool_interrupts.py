@@ -1,0 +1,60 @@
+"""
+Every offline tool ends a stop signal with its one line and 130/143, leaving nothing.
+
+The signal lands while a library runs an ``exec`` of a string (scipy does while it
+is imported, lazily inside process_bag's work): CPython then marks a plain
+KeyboardInterrupt as unhandled and ``python -m`` dies by SIGINT at exit, after the
+tool has printed its line (seen in 2 of 6 process_bag runs with both cores busy).
+The tools raise subclasses from their own handlers (``cli.stop_signals``), which
+are not marked.  ``interrupt_in_exec`` runs each tool's main with its work replaced.
+"""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from bag_tools import JOINT_STATE, REPO, trajectory, trajectory_messages, write_bag
+
+
+@pytest.fixture(scope='module')
+def bag(tmp_path_factory):
+    return write_bag(tmp_path_factory.mktemp('bag') / 'in', 'mcap',
+                     {'/joint_states': (JOINT_STATE, trajectory_messages(trajectory(0.5)))})
+
+
+def run(tool: str, args: list, signal_name: str = 'INT') -> subprocess.CompletedProcess:
+    env = dict(os.environ, STOP_SIGNAL=signal_name,
+               PYTHONPATH=os.pathsep.join([str(REPO / 'test'), str(REPO)]))
+    return subprocess.run([sys.executable, '-m', 'interrupt_in_exec', tool, *map(str, args)],
+                          env=env, capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize('signal_name, code, word', [('INT', 130, 'interrupted'),
+                                                     ('TERM', 143, 'terminated')])
+@pytest.mark.parametrize('tool', ['process_bag', 'process_bag --output-dir', 'plot_dynamics',
+                                  'compare_effort', 'identify_friction', 'symbolic'])
+def test_a_stop_signal_inside_a_library_exec(tmp_path, bag, tool, signal_name, code, word):
+    out = tmp_path / 'out'
+    out.mkdir()
+    target = out / 'result'
+    name = tool.split()[0]
+    args, outcome = {
+        'process_bag': ([bag, target], f"; nothing written to '{target}'"),
+        'process_bag --output-dir': (
+            [bag, '--output-dir', target],
+            f"; 0 of 1 bags complete in '{target}', nothing written for the others (run "
+            'again to finish)'),
+        'plot_dynamics': ([bag, '--output', target.with_suffix('.png')],
+                          f"; nothing written to '{target.with_suffix('.png')}'"),
+        'compare_effort': ([bag, '--json', target.with_suffix('.json'),
+                            '--plot', target.with_suffix('.png')], '; nothing written'),
+        'identify_friction': ([bag, '--output', target.with_suffix('.yaml')],
+                              '; nothing written'),
+        'symbolic': (['--output', target.with_suffix('.md')], '; nothing written'),
+    }[tool]
+    result = run(name, args, signal_name)
+    assert result.returncode == code, result.stderr
+    assert result.stderr == f'{name}: {word}{outcome}\n'
+    assert list(out.iterdir()) == [], 'an output or a temporary file was left'
