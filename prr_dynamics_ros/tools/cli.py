@@ -193,3 +193,28 @@ def report_stop(prog: str, interrupt: KeyboardInterrupt, outcome: str = '') -> i
     print(f'{prog}: {"terminated" if terminated else "interrupted"}'
           + (f'; {outcome}' if outcome else ''), file=sys.stderr)
     return 143 if terminated else 130
+
+
+def write_outputs(prog: str, work: Callable[[Staged], None],
+                  errors: tuple[type[Exception], ...]) -> int:
+    """
+    Run a tool's ``work`` with its files staged; return the tool's exit code.
+
+    ``work(staged)`` writes each file to a path from ``staged``
+    (:meth:`Staged.file`); they are renamed into place when it returns (0).
+    One of ``errors`` ends as the tool's error line (:func:`report_error`, 1
+    or 2), a stop signal as its stop line (:func:`report_stop`, 130 or 143);
+    then nothing is written.
+    """
+    staged = Staged()
+    with stop_signals():
+        try:
+            work(staged)
+            staged.commit()
+        except errors as error:
+            return report_error(prog, error)
+        except KeyboardInterrupt as interrupt:
+            return report_stop(prog, interrupt, 'nothing written')
+        finally:
+            staged.discard()
+    return 0

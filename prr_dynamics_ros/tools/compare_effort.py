@@ -25,8 +25,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .cli import (add_robot_arguments, report_error, report_stop, robot_from_arguments,
-                  Staged, stop_signals)
+from .cli import add_robot_arguments, robot_from_arguments, Staged, write_outputs
 from .effort_data import add_effort_bag_arguments, EffortData, load_effort
 from .process_bag import add_collision_arguments, collision_options
 from ..core.external import CollisionDetector
@@ -195,36 +194,29 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'{PROG}: error: --plot {str(args.plot)!r} must end in '
               f'{", ".join(PLOT_FORMATS)}', file=sys.stderr)
         return 2
-    staged = Staged()
-    with stop_signals():
-        try:
-            model = robot_from_arguments(args)
-            for target in (args.json, args.plot):
-                if target is not None and not target.parent.is_dir():
-                    raise BagError(f'{str(target)!r}: directory {str(target.parent)!r} does '
-                                   'not exist')
-            collision = collision_options(args, model.dof)
-            detector = CollisionDetector(collision['collision_thresholds'], model.dof,
-                                         collision['collision_filter'],
-                                         collision['collision_duration'],
-                                         collision['collision_hold']) \
-                if collision['collision_thresholds'] else None
-            data = load_effort(args.bag, args.topic, model, args.effort_kind)
-            report = compare(data, model, detector)
-            print(table(report))
-            if args.json is not None:
-                staged.file(args.json).write_text(json.dumps(report, indent=2) + '\n',
-                                                  encoding='utf-8')
-            if args.plot is not None:
-                plot(data, model, staged.file(args.plot))
-            staged.commit()
-        except (BagError, ConfigError, OSError) as error:
-            return report_error(PROG, error)
-        except KeyboardInterrupt as interrupt:
-            return report_stop(PROG, interrupt, 'nothing written')
-        finally:
-            staged.discard()
-    return 0
+
+    def work(staged: Staged) -> None:
+        model = robot_from_arguments(args)
+        for target in (args.json, args.plot):
+            if target is not None and not target.parent.is_dir():
+                raise BagError(f'{str(target)!r}: directory {str(target.parent)!r} does not '
+                               'exist')
+        collision = collision_options(args, model.dof)
+        detector = CollisionDetector(collision['collision_thresholds'], model.dof,
+                                     collision['collision_filter'],
+                                     collision['collision_duration'],
+                                     collision['collision_hold']) \
+            if collision['collision_thresholds'] else None
+        data = load_effort(args.bag, args.topic, model, args.effort_kind)
+        report = compare(data, model, detector)
+        print(table(report))
+        if args.json is not None:
+            staged.file(args.json).write_text(json.dumps(report, indent=2) + '\n',
+                                              encoding='utf-8')
+        if args.plot is not None:
+            plot(data, model, staged.file(args.plot))
+
+    return write_outputs(PROG, work, (BagError, ConfigError, OSError))
 
 
 if __name__ == '__main__':

@@ -26,8 +26,7 @@ from typing import Any, Mapping, Sequence
 
 import yaml
 
-from .cli import (add_robot_arguments, report_error, report_stop, robot_from_arguments,
-                  Staged, stop_signals)
+from .cli import add_robot_arguments, robot_from_arguments, Staged, write_outputs
 from .effort_data import add_effort_bag_arguments, load_effort
 from ..core.identification import fit_friction_windows, FrictionFit, WINDOW
 from ..core.model import (ConfigError, default_config_path, NODE_NAME, read_parameters,
@@ -149,34 +148,29 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line tool; return the exit code."""
     args = _parser().parse_args(argv)
-    staged = Staged()
-    with stop_signals():
-        try:
-            if not args.min_speed >= 0:
-                raise ConfigError(f'--min-speed must be >= 0, got {args.min_speed:g}')
-            if not args.window > 0:
-                raise ConfigError(f'--window must be > 0, got {args.window:g}')
-            model = robot_from_arguments(args)
-            parameters = robot_parameters(args) if args.output is not None else {}
-            if args.output is not None and not args.output.parent.is_dir():
-                raise BagError(f'--output {str(args.output)!r}: directory '
-                               f'{str(args.output.parent)!r} does not exist')
-            fits = identify(args.bag, args.topic, model, args.effort_kind, args.offset,
-                            args.min_speed, args.window, args.held_effort)
-            units = [force_unit(joint.type) for joint in model.chain.joints]
-            print(table(model.joint_names, units, fits, args.offset))
-            if args.output is not None:
-                staged.file(args.output).write_text(params_file(parameters, fits),
-                                                    encoding='utf-8')
-                staged.commit()
-                print(f'{PROG}: wrote {args.output}')
-        except (BagError, ConfigError, OSError) as error:
-            return report_error(PROG, error)
-        except KeyboardInterrupt as interrupt:
-            return report_stop(PROG, interrupt, 'nothing written')
-        finally:
-            staged.discard()
-    return 0
+
+    def work(staged: Staged) -> None:
+        if not args.min_speed >= 0:
+            raise ConfigError(f'--min-speed must be >= 0, got {args.min_speed:g}')
+        if not args.window > 0:
+            raise ConfigError(f'--window must be > 0, got {args.window:g}')
+        model = robot_from_arguments(args)
+        parameters = robot_parameters(args) if args.output is not None else {}
+        if args.output is not None and not args.output.parent.is_dir():
+            raise BagError(f'--output {str(args.output)!r}: directory '
+                           f'{str(args.output.parent)!r} does not exist')
+        fits = identify(args.bag, args.topic, model, args.effort_kind, args.offset,
+                        args.min_speed, args.window, args.held_effort)
+        units = [force_unit(joint.type) for joint in model.chain.joints]
+        print(table(model.joint_names, units, fits, args.offset))
+        if args.output is not None:
+            staged.file(args.output).write_text(params_file(parameters, fits),
+                                                encoding='utf-8')
+
+    code = write_outputs(PROG, work, (BagError, ConfigError, OSError))
+    if code == 0 and args.output is not None:
+        print(f'{PROG}: wrote {args.output}')
+    return code
 
 
 if __name__ == '__main__':
