@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +16,8 @@ from prr_dynamics_ros.core.estimation import REVOLUTE_RESOLUTION
 from prr_dynamics_ros.core.model import load_robot
 from prr_dynamics_ros.core.trajectory import report_trajectory
 from prr_dynamics_ros.schema import Drop
+
+REPO = Path(__file__).resolve().parent.parent
 
 NAMES = ['joint1', 'joint2', 'joint3']
 T0 = 1_700_000_000_000_000_000
@@ -197,3 +202,24 @@ def test_acceleration_cutoff_filters_the_kalman_output():
 def test_bad_live_settings(kwargs, match):
     with pytest.raises(ValueError, match=match):
         live.LivePipeline(load_robot(), **kwargs)
+
+
+FIRST_SAMPLES = '''
+import sys
+sys.path.insert(0, {repo!r})
+from prr_dynamics_ros.core import live
+kalman = live.FloatKalman([1e-4] * 7, [0.01] * 7, [1e4] * 7)
+before = set(sys.modules)
+estimates = [kalman.update(k * 1_000_000, [0.001 * k] * 7, [1.0] * 7) for k in range(1, 20)]
+assert estimates[-1] is not None
+print(sorted(set(sys.modules) - before))
+'''
+
+
+def test_the_kalman_filters_first_samples_import_nothing():
+    # The gains are solved at the first samples (scipy's DARE solver): what that needs is
+    # imported when the filter is made, at the node's start, not in the callback of the
+    # first message (0.16 s there).
+    out = subprocess.run([sys.executable, '-c', FIRST_SAMPLES.format(repo=str(REPO))],
+                         capture_output=True, text=True, check=True).stdout
+    assert out.strip() == '[]'

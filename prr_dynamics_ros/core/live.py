@@ -25,6 +25,7 @@ velocities, 4 with estimated ones.
 
 from __future__ import annotations
 
+import importlib
 import math
 from typing import Sequence
 
@@ -158,6 +159,9 @@ class FloatKalman:
         self._acceleration = FloatBackwardDifference()
         self._gains: dict[bool, list[tuple[float, ...]]] = {}
         self._step = compiled.kalman_step(len(self.position_noise))
+        # The gains are solved with scipy (kalman_gain) at the first samples: imported here,
+        # at the node's start, its 0.16 s stays out of the first message's callback.
+        importlib.import_module('scipy.linalg')
         self.period = 0.0
         self.reset()
 
