@@ -9,7 +9,7 @@ system's C compiler (``$CC``, else ``cc``: the compiler every ROS workspace
 builds with) turns it into a shared library in the cache directory, under a
 name that hashes the source, the compiler, the CPU and this generator's code;
 :mod:`ctypes` loads it.  The first process that meets a robot compiles it
-(about a second for a 7-joint arm); later ones load the library in well under
+(1–1.5 s for a 7-joint arm, here); later ones load the library in well under
 a millisecond, and need nothing but the standard library to do so.
 
 The compiler is optional at run time: without one (or with
@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from . import tracing
 from .tracing import Scalar, Sym, Trace
@@ -87,7 +88,7 @@ class CompiledKernels:
         self._addresses = (ctypes.addressof(self._x), self._y.ctypes.data)
         self._lock = threading.Lock()
 
-    def single(self, q, qd, qdd) -> np.ndarray:
+    def single(self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike) -> np.ndarray:
         """Return one sample's outputs (a new array) of three vectors of n values."""
         n, x = self._n, self._x_array
         with self._lock:
@@ -330,10 +331,10 @@ def kernel_source(kept: Sequence[tuple[str, str, tuple]], arguments: Sequence[Sy
     """
     Return the C source of the kernels of one robot.
 
-    ``core(x, out)`` computes one sample (``x``: q, q̇, q̈); ``block`` the
+    ``kernel_single(x, out)`` computes one sample (``x``: q, q̇, q̈); ``block`` the
     :data:`BLOCK` samples of a block, one row per value (``x[i·BLOCK + k]``),
     so that its loop over samples runs in SIMD lanes, plus a last row: the sum
-    of the |q| whose sines it took, the samples to redo with ``core`` where
+    of the |q| whose sines it took, the samples to redo with ``kernel_single`` where
     that exceeds :data:`SINCOS_LIMIT`; ``kernel_batch`` copies blocks of
     samples in and out of it.  Both give the same results to the bit.
     """
