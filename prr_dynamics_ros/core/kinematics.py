@@ -144,7 +144,7 @@ def tip_jacobian_kernel(chain: SerialChain) -> Callable[..., tuple]:
     p_i + R_i r_i, O_i → O_n, and R_n^{i−1} = R_i R_n^i.
     """
     from . import tracing
-    from .rnea import _apply, _apply_t, _cross, _joint_geometry, _plus, IDENTITY, ZERO
+    from .rnea import _apply, _apply_t, _cross, _dot, _joint_geometry, _plus, IDENTITY, ZERO
 
     trace = tracing.Trace()
     n = chain.dof
@@ -159,11 +159,7 @@ def tip_jacobian_kernel(chain: SerialChain) -> Callable[..., tuple]:
             linear, angular = z, ZERO
         columns[i] = (*_apply_t(to_tip, linear), *_apply_t(to_tip, angular))
         r, to_tip = _plus(p, _apply(rot, r)), tuple(
-            tuple(_dot3(rot[a], tuple(to_tip[k][b] for k in range(3))) for b in range(3))
+            tuple(_dot(rot[a], tuple(to_tip[k][b] for k in range(3))) for b in range(3))
             for a in range(3))
     outputs = [columns[i][row] for row in range(6) for i in range(n)]
     return tracing.compile_function(trace, q, outputs, batch=False)
-
-
-def _dot3(a, b):
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
