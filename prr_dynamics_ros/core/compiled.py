@@ -21,6 +21,7 @@ in the log.  Nothing here is compiled when the package is imported.
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import logging
 import os
@@ -165,9 +166,7 @@ def compile_kernels(trace: Trace, arguments: Sequence[Sym], outputs: Sequence[Sc
     raises ``RuntimeError`` when the compiler is missing or fails.  A failed
     compilation is otherwise logged as a warning and falls back likewise.
     """
-    if not required and os.environ.get(COMPILE_ENV, '1').strip() == '0':
-        return _fallback(f'{COMPILE_ENV}=0', required)
-    compiler = _compiler()
+    compiler = _enabled_compiler(required)
     if isinstance(compiler, str):
         return _fallback(compiler, required)
     source = kernel_source(tracing.live_lines(trace, outputs), arguments, outputs)
@@ -233,9 +232,7 @@ def kalman_step(n: int) -> KalmanStep | None:
     ``None`` when the dynamics kernels would not be compiled either (no
     compiler, ``PRR_DYNAMICS_COMPILE=0``) or the compilation failed.
     """
-    if os.environ.get(COMPILE_ENV, '1').strip() == '0':
-        return None
-    compiler = _compiler()
+    compiler = _enabled_compiler(False)
     if isinstance(compiler, str):
         return None
     try:
@@ -405,6 +402,13 @@ def kernel_source(kept: Sequence[tuple[str, str, tuple]], arguments: Sequence[Sy
         ''])
 
 
+def _enabled_compiler(required: bool) -> list[str] | str:
+    """Return :func:`_compiler`, or why not (also ``PRR_DYNAMICS_COMPILE=0``, unless required)."""
+    if not required and os.environ.get(COMPILE_ENV, '1').strip() == '0':
+        return f'{COMPILE_ENV}=0'
+    return _compiler()
+
+
 def _compiler() -> list[str] | str:
     """Return the C compiler's command line (``$CC``, else ``cc``), or why there is none."""
     command = shlex.split(os.environ.get(CC_ENV) or 'cc')
@@ -427,16 +431,24 @@ def _cpu() -> str:
     return platform.processor() or platform.machine()
 
 
-def _cache_key(source: str, compiler: list[str]) -> str:
-    """Hash the source, the compiler (its command and executable), the CPU and this generator."""
-    digest = hashlib.sha256(source.encode())
+@functools.lru_cache(maxsize=None)
+def _toolchain(compiler: tuple[str, ...]) -> bytes:
+    """
+    Return what a library depends on besides its source, read once per process and compiler.
+
+    The compiler's command and executable (path, size, time), its options,
+    the CPU (:func:`_cpu`), the platform and this generator's own source.
+    """
     executable = os.path.realpath(shutil.which(compiler[0]))
     status = os.stat(executable)
-    for part in (*compiler, executable, str(status.st_size), str(status.st_mtime_ns),
-                 *FLAGS, *NATIVE, _cpu(), sys.platform, platform.machine()):
-        digest.update(part.encode() + b'\0')
-    digest.update(Path(__file__).read_bytes())
-    return digest.hexdigest()[:24]
+    parts = (*compiler, executable, str(status.st_size), str(status.st_mtime_ns), *FLAGS,
+             *NATIVE, _cpu(), sys.platform, platform.machine())
+    return b'\0'.join(part.encode() for part in parts) + Path(__file__).read_bytes()
+
+
+def _cache_key(source: str, compiler: list[str]) -> str:
+    """Hash the source and the toolchain (:func:`_toolchain`)."""
+    return hashlib.sha256(source.encode() + _toolchain(tuple(compiler))).hexdigest()[:24]
 
 
 def build(source: str, prefix: str, compiler: list[str] | None = None) -> tuple[Path, bool]:
