@@ -319,8 +319,9 @@ static inline double sign_k(double x)
 }}
 '''
 
-_FORMATS = {'+': '{0} + {1}', '-': '{0} - {1}', '*': '{0} * {1}', 'neg': '-{0}',
-            'sign': 'sign_k({0})'}
+#: The traced operations as C: the arithmetic as :mod:`.tracing` writes it, the sign by
+#: :data:`SINCOS`'s ``sign_k`` (sine and cosine come from ``trig_k``/``sincos_k`` instead).
+_FORMATS = dict(tracing._FORMATS, sign='sign_k({0})')
 
 
 def kernel_source(kept: Sequence[tuple[str, str, tuple]], arguments: Sequence[Sym],
