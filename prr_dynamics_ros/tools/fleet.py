@@ -434,12 +434,13 @@ def warm_up(job: Job) -> RobotModel:
 def _run_pool(jobs: Sequence[Job], workers: int, report: Report,
               started: Callable[[], None]) -> None:
     """Run the jobs on ``workers`` processes; call ``started`` once they are all started."""
-    if start_method() == 'fork':
+    method = start_method()
+    if method == 'fork':
         try:
             warm_up(jobs[0])
         except Exception:   # noqa: BLE001 - only a head start: each bag reports its own error
             pass
-    context = multiprocessing.get_context(start_method())
+    context = multiprocessing.get_context(method)
     executor = ProcessPoolExecutor(workers, mp_context=context, initializer=_pool_initializer,
                                    initargs=(max(1, (os.cpu_count() or 1) // workers),))
     try:
