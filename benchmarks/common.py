@@ -193,6 +193,26 @@ print(time.perf_counter() - start, model._dynamics.compiled)
 """
 
 
+def report_starts(what: str, run: Callable[[str], float], runs: int) -> None:
+    """
+    Print the start-up figures of ``what``: compiling, then numpy and cached starts.
+
+    ``run(setting)`` starts a fresh process with ``PRR_DYNAMICS_COMPILE=setting``
+    and returns its time [s]; the first, on an empty cache, compiles; then
+    ``runs`` numpy and cached starts, interleaved, and their medians.
+    """
+    first = run('1')
+    numpy_runs, cached_runs = [], []
+    for _ in range(runs):
+        numpy_runs.append(run('0'))
+        cached_runs.append(run('1'))
+    base, cached = statistics.median(numpy_runs), statistics.median(cached_runs)
+    print(f'  {what} (median of {runs}, interleaved): numpy kernels {base:.2f} s; first start, '
+          f'compiling {first:.2f} s; later starts, from the cache {cached:.2f} s (min '
+          f'{min(cached_runs):.2f}, max {max(cached_runs):.2f}): the cache adds '
+          f'{cached - base:+.2f} s  (target <= 0.5 s)')
+
+
 def startup(load: str, label: str, runs: int = 5) -> None:
     """
     Print what a fresh process spends to import process_bag and load a robot.
@@ -214,16 +234,8 @@ def startup(load: str, label: str, runs: int = 5) -> None:
 
     with tempfile.TemporaryDirectory() as cache:
         env = dict(os.environ, PRR_DYNAMICS_CACHE_DIR=cache)
-        first = start('1', env)
-        numpy_starts, cached_starts = [], []
-        for _ in range(runs):
-            numpy_starts.append(start('0', env))
-            cached_starts.append(start('1', env))
-    base, cached = statistics.median(numpy_starts), statistics.median(cached_starts)
-    print(f'  import process_bag + {label} in a fresh process (median of {runs}, interleaved): '
-          f'numpy kernels {base:.2f} s; first start, compiling {first:.2f} s; later starts, '
-          f'from the cache {cached:.2f} s (min {min(cached_starts):.2f}, max '
-          f'{max(cached_starts):.2f}): the cache adds {cached - base:+.2f} s  (target <= 0.5 s)')
+        report_starts(f'import process_bag + {label} in a fresh process',
+                      lambda setting: start(setting, env), runs)
 
 
 def command_startup(robot_args: list[str], joint_names: list[str], runs: int = 5) -> None:
@@ -263,13 +275,4 @@ def command_startup(robot_args: list[str], joint_names: list[str], runs: int = 5
                            env=dict(env, PRR_DYNAMICS_COMPILE=setting))
             return time.perf_counter() - began
 
-        first = run('1')
-        numpy_runs, cached_runs = [], []
-        for _ in range(runs):
-            numpy_runs.append(run('0'))
-            cached_runs.append(run('1'))
-    base, cached = statistics.median(numpy_runs), statistics.median(cached_runs)
-    print(f'  the process_bag command over a 1 s bag, start to exit (median of {runs}, '
-          f'interleaved): numpy kernels {base:.2f} s; first start, compiling {first:.2f} s; '
-          f'later starts, from the cache {cached:.2f} s (min {min(cached_runs):.2f}, max '
-          f'{max(cached_runs):.2f}): the cache adds {cached - base:+.2f} s  (target <= 0.5 s)')
+        report_starts('the process_bag command over a 1 s bag, start to exit', run, runs)
