@@ -564,6 +564,17 @@ def render_markdown(form: ClosedForm, lines: Sequence[str]) -> str:
     return '\n'.join(out)
 
 
+def render(form: ClosedForm, lines: Sequence[str], kind: str, cse: bool = False) -> str:
+    """Return the closed forms as ``kind``: ``json``, ``latex``, ``markdown`` or ``text``."""
+    if kind == 'json':
+        return render_json(form)
+    if kind == 'latex':
+        return render_latex(form, lines)
+    if kind == 'markdown':
+        return render_markdown(form, lines)
+    return render_text(form, lines, cse=cse)
+
+
 def main(argv: Sequence[str] | None = None, out: TextIO | None = None) -> int:
     """Print the closed forms; exit 2 with a message on a bad config or option."""
     out = sys.stdout if out is None else out
@@ -610,14 +621,7 @@ def main(argv: Sequence[str] | None = None, out: TextIO | None = None) -> int:
                 parser.exit(1, f'symbolic: error: derivation check failed: {failed[0]}\n')
             form = closed_form(numeric_values(parameters) if args.numeric else None)
             lines = header(parameters, args.numeric, os.fspath(source))
-            if args.format == 'json':
-                text = render_json(form)
-            elif args.format == 'latex':
-                text = render_latex(form, lines)
-            elif args.format == 'markdown':
-                text = render_markdown(form, lines)
-            else:
-                text = render_text(form, lines, cse=args.cse)
+            text = render(form, lines, args.format, args.cse)
             if args.output:
                 try:
                     staged.file(Path(args.output)).write_text(text, encoding='utf-8')
