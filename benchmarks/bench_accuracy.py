@@ -55,11 +55,11 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(ROOT), str(ROOT / 'test')]
 
 import mujoco_truth as truth  # noqa: E402
-from prr_dynamics_ros.core.estimation import (encoder_resolution,  # noqa: E402
-                                              estimate_derivatives)
+from prr_dynamics_ros.core.estimation.settings import encoder_resolution  # noqa: E402
+from prr_dynamics_ros.core.estimation.offline import estimate_derivatives  # noqa: E402
 from prr_dynamics_ros.core.live import LivePipeline  # noqa: E402
-from prr_dynamics_ros.core.model import load_robot  # noqa: E402
-from prr_dynamics_ros.core.trajectory import report_trajectory  # noqa: E402
+from prr_dynamics_ros.params.robot import load_robot  # noqa: E402
+from prr_dynamics_ros.core.robot.prr import report_trajectory  # noqa: E402
 from prr_dynamics_ros.tools.demo import read_torques, write_joint_states  # noqa: E402
 
 WARM = 0.3  # s of live output left out
@@ -251,7 +251,7 @@ def dds_cases(robot: str, seconds: float) -> None:
               f'{1e3 * delay:5.2f} ms; {len(rows)} torques, {lost} lost; max |node - '
               f'LivePipeline| {differs:.1e})', flush=True)
     with tempfile.TemporaryDirectory() as tmp:
-        from prr_dynamics_ros.tools.process_bag import process
+        from prr_dynamics_ros.tools.bag_processing import process
         source, output = Path(tmp) / 'noisy', Path(tmp) / 'out'
         write_joint_states(source, stream.stamp_ns, model.joint_names, stream.q, stream.qd)
         summary = process(source, output, model,
@@ -279,7 +279,8 @@ def report_trajectory_live() -> None:
 
 def estimator_cost() -> None:
     """Per-sample cost of the estimators alone, 7 joints (Panda), noisy stream."""
-    from prr_dynamics_ros.core.live import FloatKalman, FloatBackwardDifference, SNAP_NOISE
+    from prr_dynamics_ros.core.estimation.live import FloatKalman, FloatBackwardDifference
+    from prr_dynamics_ros.core.estimation.settings import SNAP_NOISE
 
     run = truth.simulate('panda', duration=10.0)
     stream = truth.measure(run, 'noisy')
@@ -317,7 +318,8 @@ def estimator_cost() -> None:
 
 def tradeoff(figure_data: dict) -> None:
     """Noise against lag: the Kalman filter's snap_noise, the local polynomial's window (UR5)."""
-    from prr_dynamics_ros.core.live import FloatKalman, SNAP_NOISE, STAMP_JITTER
+    from prr_dynamics_ros.core.estimation.live import FloatKalman
+    from prr_dynamics_ros.core.estimation.settings import SNAP_NOISE, STAMP_JITTER
 
     run = truth.simulate('ur5', duration=10.0)
     model = truth.package_model('ur5')

@@ -54,14 +54,16 @@ sys.path[:0] = [str(ROOT), str(ROOT / 'test')]
 
 from bag_tools import joint_state, serialize, write_bag  # noqa: E402
 import mujoco_truth as truth  # noqa: E402
-from prr_dynamics_ros.core import live  # noqa: E402
-from prr_dynamics_ros.core.estimation import encoder_resolution, estimate_derivatives  # noqa
-from prr_dynamics_ros.core.external import (COLLISION_DURATION, COLLISION_SETTLE,  # noqa
-                                            CollisionDetector, collisions,
-                                            ExternalTorqueStage, ExternalTorqueStream,
-                                            OFFLINE_COLLISION_DURATION)
-from prr_dynamics_ros.core.kinematics import joint_frames  # noqa: E402
-from prr_dynamics_ros.core.model import load_robot  # noqa: E402
+from prr_dynamics_ros.core.live import LivePipeline, LiveSample  # noqa: E402
+from prr_dynamics_ros.core.estimation.settings import encoder_resolution  # noqa
+from prr_dynamics_ros.core.estimation.offline import estimate_derivatives  # noqa
+from prr_dynamics_ros.core.effort.collision import (  # noqa: E402
+    COLLISION_DURATION, COLLISION_SETTLE, CollisionDetector, collisions,
+    OFFLINE_COLLISION_DURATION)
+from prr_dynamics_ros.core.effort.external import (  # noqa: E402
+    ExternalTorqueStage, ExternalTorqueStream)
+from prr_dynamics_ros.core.dynamics.kinematics import joint_frames  # noqa: E402
+from prr_dynamics_ros.params.robot import load_robot  # noqa: E402
 from prr_dynamics_ros.tools import identify_friction  # noqa: E402
 
 ROBOT = 'ur5'
@@ -142,7 +144,7 @@ def offline(model, sensors, effort, method):
 def online(model, sensors, effort, method, thresholds=()):
     """τ_ext, collision flags, tip force (base frame) and µs per sample of the live path."""
     stage = ExternalTorqueStage(model, 'total', method, thresholds=thresholds)
-    pipeline = live.LivePipeline(model, estimator='kalman', external=stage)
+    pipeline = LivePipeline(model, estimator='kalman', external=stage)
     count = len(sensors.stamp_ns)
     tau = np.full((count, model.dof), np.nan)
     force = np.full((count, 3), np.nan)
@@ -152,7 +154,7 @@ def online(model, sensors, effort, method, thresholds=()):
     for k in range(count):
         result = pipeline.process(int(sensors.stamp_ns[k]), names, sensors.q[k].tolist(),
                                   sensors.qd[k].tolist(), effort[k].tolist())
-        if result.__class__ is live.LiveSample:
+        if result.__class__ is LiveSample:
             tau[k] = result.external
             flags[k] = stage.colliding
             w = np.array(stage.wrench(result.q, result.external))

@@ -300,8 +300,8 @@ def processing(samples: int) -> None:
     sys.path.insert(0, str(REPO / 'test'))
     from urdf_oracle import PANDA, PANDA_FINGERS
     from prr_dynamics_ros import load_robot, schema
-    from prr_dynamics_ros.core import live
-    from prr_dynamics_ros.core.urdf import load_urdf
+    from prr_dynamics_ros.core.live import LivePipeline, LiveSample
+    from prr_dynamics_ros.params.robot import load_urdf
     from prr_dynamics_ros.io.messages import JointStateDecoder, OutputEncoder
     from prr_dynamics_ros.ros.effort_outputs import effort_stage
     from prr_dynamics_ros.ros.node import estimator_options, NODE_SETTINGS
@@ -312,7 +312,7 @@ def processing(samples: int) -> None:
         for setting, efforts in (('1', False), ('0', False), ('1', True), ('0', True)):
             os.environ['PRR_DYNAMICS_COMPILE'] = setting
             model = load()
-            pipeline = live.LivePipeline(
+            pipeline = LivePipeline(
                 model, NODE_SETTINGS['max_gap'], NODE_SETTINGS['acceleration_cutoff'],
                 external=effort_stage(NODE_SETTINGS, model) if efforts else None,
                 **estimator_options(NODE_SETTINGS))
@@ -335,7 +335,7 @@ def processing(samples: int) -> None:
                 m = decoder.decode(data)
                 result = pipeline.process(m.sec * 1_000_000_000 + m.nanosec, m.name, m.position,
                                           m.velocity, m.effort)
-                if result.__class__ is live.LiveSample:
+                if result.__class__ is LiveSample:
                     encoder.encode(m.sec, m.nanosec, m.frame_id, result.q, result.qd,
                                    result.terms, result.mass_matrix)
                 times.append(time.perf_counter() - start)

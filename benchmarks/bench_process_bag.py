@@ -39,9 +39,9 @@ sys.path.insert(0, str(REPO))
 
 from prr_dynamics_ros.io.bag_writer import jazzy_typestore  # noqa: E402
 from prr_dynamics_ros.io.codecs import joint_state_layout  # noqa: E402
-from prr_dynamics_ros.core.estimation import central_difference  # noqa: E402
-from prr_dynamics_ros.core.model import load_robot  # noqa: E402
-from prr_dynamics_ros.core.trajectory import report_trajectory  # noqa: E402
+from prr_dynamics_ros.core.estimation.offline import central_difference  # noqa: E402
+from prr_dynamics_ros.params.robot import load_robot  # noqa: E402
+from prr_dynamics_ros.core.robot.prr import report_trajectory  # noqa: E402
 
 TOPIC = '/joint_states'
 T0_NS = 1_700_000_000_000_000_000

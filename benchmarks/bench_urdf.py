@@ -30,8 +30,8 @@ import time
 
 from common import command_startup, compare, machine, startup
 from urdf_oracle import configuration, PANDA, PANDA_FINGERS, pinocchio_model, UR5
-from prr_dynamics_ros.core.compiled import cache_directory
-from prr_dynamics_ros.core.urdf import load_urdf
+from prr_dynamics_ros.core.codegen.compiled import cache_directory
+from prr_dynamics_ros.params.robot import load_urdf
 
 ROBOTS = {'UR5 (6 joints)': (UR5, {}),
           'Panda (7 joints)': (PANDA, {'fixed_joints': PANDA_FINGERS})}
@@ -57,7 +57,7 @@ def main() -> int:
         compare(model, pmodel, args.samples, args.pinocchio_samples, args.repeats,
                 targets=(8, 20), configuration=configuration)
         startup(f'from urdf_oracle import {variable}, PANDA_FINGERS\n'
-                'from prr_dynamics_ros.core.urdf import load_urdf\n'
+                'from prr_dynamics_ros import load_urdf\n'
                 f'model = load_urdf({variable}, **{options!r})', 'load_urdf')
         fixed = list(options.get('fixed_joints', ()))
         command_startup(['--urdf', str(path), '--gravity', *map(str, GRAVITY),

@@ -103,7 +103,7 @@ def time_calls(dynamics, q, qd, qdd, out=None) -> float:
 
 def time_threads(dynamics, threads: int, q, qd, qdd, out=None) -> float:
     """Return :func:`time_calls` with the compiled batch in ``threads`` threads."""
-    from prr_dynamics_ros.core.rnea import THREADS_ENV
+    from prr_dynamics_ros.core.dynamics.kernels import THREADS_ENV
 
     os.environ[THREADS_ENV] = str(threads)
     try:
@@ -122,7 +122,7 @@ def compare(model, pmodel, samples: int, pinocchio_samples: int, repeats: int,
     The numpy kernels (``PRR_DYNAMICS_COMPILE=0``'s path) are the in-run baseline of
     the compiled ones; the compiled batch runs in its threads (one per core) and in one.
     """
-    from prr_dynamics_ros.core.rnea import _threads, InverseDynamics
+    from prr_dynamics_ros.core.dynamics.kernels import _threads, InverseDynamics
 
     fast = model._dynamics
     slow = InverseDynamics(model.chain, compiled=False)

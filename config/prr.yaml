@@ -26,8 +26,10 @@ inverse_dynamics:
       com_distance: 0.5
       mass: 50.0
       inertia: [10.0, 0.0, 0.0, 10.0, 0.0, 10.0]
-    # Per-joint friction, zero by default: viscous [N s/m, N m s/rad] and
-    # Coulomb [N, N m]; returned as its own "friction" term.
+    # Per-joint friction, zero by default: viscous [N s/m, N m s/rad],
+    # Coulomb [N, N m] and a constant offset [N, N m]; returned as its own
+    # "friction" term, viscous*qd + coulomb*sign(qd) + offset.
     friction:
       viscous: [0.0, 0.0, 0.0]
       coulomb: [0.0, 0.0, 0.0]
+      offset: [0.0, 0.0, 0.0]

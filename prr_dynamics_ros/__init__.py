@@ -1,4 +1,11 @@
-"""Inverse dynamics of the PRR arm (and other serial chains) for ROS 2."""
+"""
+Inverse dynamics of serial robot arms for ROS 2: live, offline, and their identification.
+
+The public names below are imported on first use; the layers are ``core``
+(ROS-free algorithms), ``params`` (params files and the robot they
+describe), ``io`` (bags, messages), ``ros`` (the nodes) and ``tools`` (the
+command-line programs).  doc/architecture.md describes them.
+"""
 
 from __future__ import annotations
 
@@ -7,8 +14,9 @@ from typing import Any
 
 #: The public names and the modules that define them, imported on first use so that
 #: the executables' entry points (:mod:`.entry`) start with the standard library only.
-_EXPORTS = {'ConfigError': '.core.model', 'RobotModel': '.core.model',
-            'load_robot': '.core.model', 'Dynamics': '.core.rnea'}
+_EXPORTS = {'ConfigError': '.core.errors', 'UrdfError': '.core.errors',
+            'RobotModel': '.core.model', 'Dynamics': '.core.dynamics.kernels',
+            'load_robot': '.params.robot', 'load_urdf': '.params.robot'}
 
 __all__ = sorted(_EXPORTS)
 

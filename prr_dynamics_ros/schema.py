@@ -8,7 +8,7 @@ units, and the reasons a sample is dropped (the same wording live and
 offline).
 
 Adding an output term means adding a :class:`Term` to :data:`TERMS` and the
-field of the same name to :class:`~prr_dynamics_ros.core.rnea.Dynamics`
+field of the same name to :class:`~prr_dynamics_ros.core.dynamics.kernels.Dynamics`
 (the computation); the node, the bag writer, the CSV, Parquet and plot
 columns follow from this list.
 """
@@ -26,7 +26,7 @@ class Term:
     One per-joint output: a sensor_msgs/JointState whose ``effort`` is the term.
 
     ``name`` is the topic's last part (``~/<name>``) and the
-    :class:`~prr_dynamics_ros.core.rnea.Dynamics` field; ``label`` is its
+    :class:`~prr_dynamics_ros.core.dynamics.kernels.Dynamics` field; ``label`` is its
     short name in figures and legends; ``description`` says what it is;
     ``published`` says, for a model, whether the term is output.
     """
@@ -122,7 +122,7 @@ class EffortOutput:
     An output published only when the input's ``effort`` holds the model's joints.
 
     Not a :class:`Term` of the dynamics: it compares the model with the
-    measured effort (:mod:`prr_dynamics_ros.core.external`).  ``name`` is
+    measured effort (:mod:`prr_dynamics_ros.core.effort.external`).  ``name`` is
     the topic's last part (``~/<name>``), ``msgtype`` its message type,
     ``label`` its short name in figures, ``description`` what it holds.
     """

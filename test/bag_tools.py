@@ -22,7 +22,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from prr_dynamics_ros.core.trajectory import report_trajectory
+from prr_dynamics_ros.core.robot.prr import report_trajectory
 
 REPO = Path(__file__).resolve().parent.parent
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)

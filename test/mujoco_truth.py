@@ -29,9 +29,9 @@ from pathlib import Path
 import numpy as np
 
 from urdf_oracle import PANDA, PANDA_FINGERS, UR5
-from prr_dynamics_ros.core.estimation import encoder_resolution
+from prr_dynamics_ros.core.estimation.settings import encoder_resolution
 from prr_dynamics_ros.core.model import RobotModel
-from prr_dynamics_ros.core.urdf import load_urdf
+from prr_dynamics_ros.params.robot import load_urdf
 
 REPO = Path(__file__).resolve().parent.parent
 #: Robot name -> (URDF, gravity in its root frame, joints fixed at 0).

@@ -22,8 +22,10 @@ from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from prr_dynamics_ros.core import model as robot
-from prr_dynamics_ros.core.trajectory import report_trajectory
+from prr_dynamics_ros.core.model import RobotModel
+from prr_dynamics_ros.params.files import read_parameters
+from prr_dynamics_ros.params.robot import load_robot
+from prr_dynamics_ros.core.robot.prr import report_trajectory
 
 #: Stamp of trajectory time 0 [ns]: epoch-like, so float seconds would lose precision.
 T0_NS = 1_700_000_000_000_000_000
@@ -109,11 +111,11 @@ def start_node(colcon_install: Any, processes: list, log_dir: Path, *ros_args: s
     return process
 
 
-def reference_model(**overrides: Any) -> robot.RobotModel:
+def reference_model(**overrides: Any) -> RobotModel:
     """Load the reference PRR of ``config/prr.yaml`` with ``overrides`` (name: value)."""
-    parameters = robot.read_parameters(CONFIG)
+    parameters = read_parameters(CONFIG)
     parameters.update(overrides)
-    return robot.load_robot(parameters)
+    return load_robot(parameters)
 
 
 def run(colcon_install: Any, name: str, args: Sequence[str], timeout: float = 30.0,

@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 
 import mujoco_truth as truth
-from prr_dynamics_ros.core.estimation import encoder_resolution, estimate_derivatives
-from prr_dynamics_ros.core.live import DEFAULT_ESTIMATOR, LivePipeline
+from prr_dynamics_ros.core.estimation.settings import encoder_resolution
+from prr_dynamics_ros.core.estimation.offline import estimate_derivatives
+from prr_dynamics_ros.core.estimation.settings import DEFAULT_ESTIMATOR
+from prr_dynamics_ros.core.live import LivePipeline
 
 
 @pytest.fixture(scope='module')

@@ -5,8 +5,8 @@ import pytest
 
 from oracles import config_of, DEFAULTS, random_states
 from prr_dynamics_ros import Dynamics, load_robot
-from prr_dynamics_ros.core.rnea import CHUNK
-from prr_dynamics_ros.core.trajectory import report_trajectory
+from prr_dynamics_ros.core.dynamics.kernels import CHUNK
+from prr_dynamics_ros.core.robot.prr import report_trajectory
 
 
 def test_joint_names_and_dof():

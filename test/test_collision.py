@@ -10,7 +10,7 @@ chunk by chunk) must give the same flags on noise with steps and a gap.
 from __future__ import annotations
 
 import numpy as np
-from prr_dynamics_ros.core.external import CollisionDetector
+from prr_dynamics_ros.core.effort.collision import CollisionDetector
 import pytest
 
 MS = 1_000_000   # ns

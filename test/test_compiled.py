@@ -21,9 +21,9 @@ from oracles import config_of, DEFAULTS, pinocchio_prr, random_parameters, rando
 from test_urdf import check_against_pinocchio
 from urdf_oracle import PANDA, PANDA_FINGERS, pinocchio_model
 from prr_dynamics_ros import load_robot
-from prr_dynamics_ros.core import compiled
-from prr_dynamics_ros.core.rnea import CHUNK, InverseDynamics, THREADS_ENV
-from prr_dynamics_ros.core.urdf import load_urdf
+from prr_dynamics_ros.core.codegen import compiled
+from prr_dynamics_ros.core.dynamics.kernels import CHUNK, InverseDynamics, THREADS_ENV
+from prr_dynamics_ros.params.robot import load_urdf
 
 
 REPO = Path(__file__).resolve().parent.parent
@@ -171,8 +171,8 @@ CHILD = '''
 import sys
 sys.path.insert(0, {repo!r})
 import prr_dynamics_ros
-assert 'prr_dynamics_ros.core.compiled' not in sys.modules, 'importing the package compiled'
-from prr_dynamics_ros.core import compiled, rnea
+assert 'prr_dynamics_ros.core.codegen.compiled' not in sys.modules, 'importing compiled'
+from prr_dynamics_ros.core.codegen import compiled
 model = prr_dynamics_ros.load_robot({config!r})
 kernels = model._dynamics._kernels.compiled
 model.inverse_dynamics(*[[[0.1, 0.2, 0.3]] * 2] * 3)
@@ -339,10 +339,10 @@ def test_one_sample_from_any_array_like_and_as_values(compiled_):
 
 
 def kalman_run(setting: str, monkeypatch, measured: bool) -> list:
-    from prr_dynamics_ros.core import live
+    from prr_dynamics_ros.core.estimation.live import FloatKalman
 
     monkeypatch.setenv(compiled.COMPILE_ENV, setting)
-    estimator = live.FloatKalman([1e-4, 2e-5, 1e-6], [0.01, 0.02, 0.03], [1e4, 1e3, 1e5])
+    estimator = FloatKalman([1e-4, 2e-5, 1e-6], [0.01, 0.02, 0.03], [1e4, 1e3, 1e5])
     assert (estimator._step is not None) == (setting == '1')
     rng = np.random.default_rng(6)
     stamps = np.cumsum(rng.integers(900_000, 1_100_000, 3000))

@@ -9,12 +9,13 @@ from oracles import full_range_states, pinocchio_prr
 from urdf_oracle import (PANDA, PANDA_FINGERS, pinocchio_model, pinocchio_terms, random_urdf,
                          UR5)
 from prr_dynamics_ros import load_robot
-from prr_dynamics_ros.core import tracing
-from prr_dynamics_ros.core.rnea import (composite_dynamics, InverseDynamics, newton_euler_links,
-                                        rnea_recursion)
-from prr_dynamics_ros.core.chain import Transform
-from prr_dynamics_ros.core.tracing import compile_function, Trace
-from prr_dynamics_ros.core.urdf import load_urdf
+from prr_dynamics_ros.core.codegen import tracing
+from prr_dynamics_ros.core.dynamics.composite import composite_dynamics
+from prr_dynamics_ros.core.dynamics.kernels import InverseDynamics
+from prr_dynamics_ros.core.dynamics.rnea import newton_euler_links, rnea_recursion
+from prr_dynamics_ros.core.robot.chain import Transform
+from prr_dynamics_ros.core.codegen.tracing import compile_function, Trace
+from prr_dynamics_ros.params.robot import load_urdf
 
 GRAVITY = (0.4, -2.0, -9.0)
 NO_GRAVITY = (0.0, 0.0, 0.0)

@@ -13,7 +13,7 @@ import yaml
 from conftest import REPO
 from oracles import config_of, DEFAULTS
 from prr_dynamics_ros import ConfigError, load_robot
-from prr_dynamics_ros.core.model import default_config_path, read_parameters
+from prr_dynamics_ros.params.files import default_config_path, read_parameters
 
 REPO_CONFIG = default_config_path()
 
@@ -128,7 +128,7 @@ def test_missing_file(tmp_path):
 
 def test_source_checkout_uses_its_own_files(colcon_install, monkeypatch):
     """Run from the repository (package.xml beside the package): its config/ and urdf/."""
-    from prr_dynamics_ros.core.urdf import resolve_path
+    from prr_dynamics_ros.params.robot import resolve_path
     monkeypatch.setenv('AMENT_PREFIX_PATH', colcon_install.env['AMENT_PREFIX_PATH'])
     assert default_config_path() == REPO / 'config' / 'prr.yaml'
     assert resolve_path('package://prr_dynamics_ros/urdf/prr.urdf') == str(
@@ -179,8 +179,8 @@ def test_installed_package_uses_the_installed_config(installed_copy, tmp_path):
                                     share / 'config' / 'prr.yaml').stdout
     assert default.stdout != _table(prefix, env, tmp_path, '--config',
                                     REPO / 'config' / 'prr.yaml').stdout
-    code = ('from prr_dynamics_ros.core.model import default_config_path; '
-            'from prr_dynamics_ros.core.urdf import resolve_path; '
+    code = ('from prr_dynamics_ros.params.files import default_config_path; '
+            'from prr_dynamics_ros.params.robot import resolve_path; '
             'from prr_dynamics_ros import load_robot; '
             'print(default_config_path()); '
             "print(resolve_path('package://prr_dynamics_ros/urdf/prr.urdf')); "

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from prr_dynamics_ros.core.model import ConfigError
+from prr_dynamics_ros.core.errors import ConfigError
 from prr_dynamics_ros.ros.description import check_source
 
 

@@ -16,11 +16,13 @@ import math
 from bag_tools import joint_state, read_bag, serialize, stamp_ns, write_bag
 import numpy as np
 from pinocchio_sim import simulate
-from prr_dynamics_ros.core import live, model as robot
-from prr_dynamics_ros.core.estimation import estimate_derivatives
-from prr_dynamics_ros.core.external import ExternalTorqueStage, ExternalTorqueStream
-from prr_dynamics_ros.core.kinematics import joint_frames
-from prr_dynamics_ros.core.urdf import load_urdf
+from prr_dynamics_ros.core.live import LivePipeline, LiveSample
+from prr_dynamics_ros.core.errors import ConfigError
+from prr_dynamics_ros.params.robot import load_robot
+from prr_dynamics_ros.core.estimation.offline import estimate_derivatives
+from prr_dynamics_ros.core.effort.external import ExternalTorqueStage, ExternalTorqueStream
+from prr_dynamics_ros.core.dynamics.kinematics import joint_frames
+from prr_dynamics_ros.params.robot import load_urdf
 from prr_dynamics_ros.schema import Drop
 from prr_dynamics_ros.tools import compare_effort, identify_friction, process_bag
 import pytest
@@ -71,13 +73,13 @@ def _bag(path, model, stamps, q, qd, effort=None, bad=()):
 
 def _live(model, stamps, q, qd, effort, method, thresholds=()):
     stage = ExternalTorqueStage(model, 'total', method, thresholds=thresholds)
-    pipeline = live.LivePipeline(model, estimator='kalman', external=stage)
+    pipeline = LivePipeline(model, estimator='kalman', external=stage)
     tau = np.full(q.shape, np.nan)
     flags = np.zeros(len(q), bool)
     for k in range(len(q)):
         result = pipeline.process(int(stamps[k]), model.joint_names, q[k].tolist(),
                                   qd[k].tolist(), effort[k].tolist())
-        if result.__class__ is live.LiveSample:
+        if result.__class__ is LiveSample:
             tau[k] = result.external
             flags[k] = stage.colliding
     return tau, flags, pipeline
@@ -109,10 +111,10 @@ def test_live_external_torque_and_collision(model, pushed, method):
 def test_live_bad_efforts_dropped_and_counted(model, pushed):
     _, (stamps, q, qd, effort) = pushed
     names = model.joint_names
-    pipeline = live.LivePipeline(model, external=ExternalTorqueStage(model))
+    pipeline = LivePipeline(model, external=ExternalTorqueStage(model))
     rows = [pipeline.process(int(stamps[k]), names, q[k].tolist(), qd[k].tolist(),
                              effort[k].tolist()) for k in range(10)]
-    assert all(r.__class__ is live.LiveSample and r.external is not None for r in rows[2:])
+    assert all(r.__class__ is LiveSample and r.external is not None for r in rows[2:])
     short = pipeline.process(int(stamps[10]), names, q[10].tolist(), qd[10].tolist(),
                              effort[10][:5].tolist())
     nan = pipeline.process(int(stamps[11]), names, q[11].tolist(), qd[11].tolist(),
@@ -120,20 +122,20 @@ def test_live_bad_efforts_dropped_and_counted(model, pushed):
     assert (short, nan) == (Drop.MISMATCHED_LENGTHS, Drop.NOT_FINITE)
     assert pipeline.dropped[Drop.MISMATCHED_LENGTHS] == pipeline.dropped[Drop.NOT_FINITE] == 1
     none = pipeline.process(int(stamps[12]), names, q[12].tolist(), qd[12].tolist(), [])
-    assert none.__class__ is live.LiveSample and none.external is None
+    assert none.__class__ is LiveSample and none.external is None
     assert sum(pipeline.dropped.values()) == 2
-    ignoring = live.LivePipeline(model)   # effort_kind ignore: no stage, efforts not read
+    ignoring = LivePipeline(model)   # effort_kind ignore: no stage, efforts not read
     for k in range(5):
         result = ignoring.process(int(stamps[k]), names, q[k].tolist(), qd[k].tolist(),
                                   [math.nan] * (k % 3))
-    assert result.__class__ is live.LiveSample and result.external is None
+    assert result.__class__ is LiveSample and result.external is None
     assert not any(ignoring.dropped.values())
 
 
 def test_gravity_compensated_effort_gives_the_same_external_torque(model, pushed):
     _, (stamps, q, qd, effort) = pushed
     names, rows = model.joint_names, range(20)
-    total, compensated = (live.LivePipeline(model, external=ExternalTorqueStage(
+    total, compensated = (LivePipeline(model, external=ExternalTorqueStage(
         model, kind, 'direct')) for kind in ('total', 'gravity_compensated'))
     for k in rows:
         a = total.process(int(stamps[k]), names, q[k].tolist(), qd[k].tolist(),
@@ -323,7 +325,7 @@ def test_identify_friction_recovers_the_simulated_friction(model, rubbing, tmp_p
                                    str(output)]) == 0
     printed = capsys.readouterr().out
     assert all(name in printed for name in model.joint_names)
-    fitted = robot.load_robot(output)     # the params file --config and the node accept
+    fitted = load_robot(output)     # the params file --config and the node accept
     viscous = np.array([joint.damping for joint in fitted.chain.joints])
     coulomb = np.array([joint.friction for joint in fitted.chain.joints])
     assert np.all(np.abs(viscous - DAMPING) <= np.maximum(0.05 * DAMPING, 0.02)), viscous
@@ -335,21 +337,21 @@ def test_identify_friction_recovers_the_simulated_friction(model, rubbing, tmp_p
 def test_friction_parameters_override_the_urdf_dynamics():
     text = UR5.read_text().replace('<dynamics damping="0.0" friction="0.0"/>',
                                    '<dynamics damping="5.0" friction="7.0"/>')
-    plain = robot.load_robot({'robot_description': text})
+    plain = load_robot({'robot_description': text})
     assert {(joint.damping, joint.friction) for joint in plain.chain.joints} == {(5.0, 7.0)}
-    given = robot.load_robot({'robot_description': text, 'friction': {
+    given = load_robot({'robot_description': text, 'friction': {
         'viscous': DAMPING.tolist(), 'coulomb': COULOMB.tolist()}})
     assert [joint.damping for joint in given.chain.joints] == DAMPING.tolist()
     assert [joint.friction for joint in given.chain.joints] == COULOMB.tolist()
-    only = robot.load_robot({'robot_description': text, 'friction.viscous': DAMPING.tolist()})
+    only = load_robot({'robot_description': text, 'friction.viscous': DAMPING.tolist()})
     assert [(joint.damping, joint.friction) for joint in only.chain.joints] == [
         (b, 7.0) for b in DAMPING]
     assert (only.inverse_dynamics(np.zeros(6), np.ones(6), np.zeros(6)).friction
             == pytest.approx(DAMPING + 7.0))
-    with pytest.raises(robot.ConfigError, match='friction.viscous must be a list of 6'):
-        robot.load_robot({'urdf_file': str(UR5), 'friction.viscous': [1.0, 2.0]})
-    with pytest.raises(robot.ConfigError, match='friction.coulomb must be >= 0'):
-        robot.load_robot({'urdf_file': str(UR5), 'friction.coulomb': [-1.0] * 6})
+    with pytest.raises(ConfigError, match='friction.viscous must be a list of 6'):
+        load_robot({'urdf_file': str(UR5), 'friction.viscous': [1.0, 2.0]})
+    with pytest.raises(ConfigError, match=r'friction.coulomb\[0\] must be >= 0, got -1.0'):
+        load_robot({'urdf_file': str(UR5), 'friction.coulomb': [-1.0] * 6})
 
 
 def test_effort_tools_bad_input(model, pushed, tmp_path, capsys):

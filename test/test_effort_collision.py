@@ -18,8 +18,8 @@ from pathlib import Path
 import sys
 
 import numpy as np
-from prr_dynamics_ros.core.external import (COLLISION_SETTLE, CollisionDetector,
-                                            OFFLINE_COLLISION_DURATION)
+from prr_dynamics_ros.core.effort.collision import (COLLISION_SETTLE, CollisionDetector,
+                                                    OFFLINE_COLLISION_DURATION)
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / 'benchmarks'))

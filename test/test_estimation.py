@@ -5,9 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from prr_dynamics_ros.core.estimation import (OFFLINE_METHODS, BackwardDifference,
-                                              ChunkedDerivatives, central_difference,
-                                              estimate_derivatives, polynomial_kernels)
+from prr_dynamics_ros.core.estimation.settings import OFFLINE_METHODS
+from prr_dynamics_ros.core.estimation.offline import (BackwardDifference, ChunkedDerivatives,
+                                                      central_difference, estimate_derivatives,
+                                                      polynomial_kernels)
 
 
 def _times(step, seed):

@@ -10,11 +10,12 @@ a real robot would report them.
 from __future__ import annotations
 
 import numpy as np
-from prr_dynamics_ros.core.external import (collisions, contact_wrench, measured_total_torque,
-                                            momentum_observer, MomentumObserver)
+from prr_dynamics_ros.core.effort.collision import collisions
+from prr_dynamics_ros.core.effort.external import contact_wrench, measured_total_torque
+from prr_dynamics_ros.core.effort.observer import momentum_observer, MomentumObserver
 from pinocchio_sim import DT, simulate
-from prr_dynamics_ros.core.kinematics import geometric_jacobian
-from prr_dynamics_ros.core.urdf import load_urdf
+from prr_dynamics_ros.core.dynamics.kinematics import geometric_jacobian
+from prr_dynamics_ros.params.robot import load_urdf
 import pytest
 from urdf_oracle import UR5
 

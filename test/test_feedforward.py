@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from oracles import lagrange_prr
-from prr_dynamics_ros.core.feedforward import feedforward, TrajectoryError
-from prr_dynamics_ros.core.model import load_robot
-from prr_dynamics_ros.core.trajectory import report_trajectory
+from prr_dynamics_ros.core.feedforward import feedforward
+from prr_dynamics_ros.core.errors import TrajectoryError
+from prr_dynamics_ros.params.robot import load_robot
+from prr_dynamics_ros.core.robot.prr import report_trajectory
 
 NAMES = ['joint1', 'joint2', 'joint3']
 

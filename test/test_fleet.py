@@ -26,11 +26,11 @@ from bag_tools import (JOINT_STATE, long_trajectory_bag, MODEL_NAMES, ORDER, rea
                        run_on_terminal, stamp_ns, trajectory, trajectory_messages, tree_hash,
                        write_bag)
 import numpy as np
-from prr_dynamics_ros.core.model import load_robot
+from prr_dynamics_ros.params.robot import load_robot
 from prr_dynamics_ros.io import bags
 from prr_dynamics_ros.schema import force_unit, MOTION_UNITS, published_terms
 from prr_dynamics_ros.tools import fleet
-from prr_dynamics_ros.tools.process_bag import process
+from prr_dynamics_ros.tools.bag_processing import process
 import pytest
 
 MODEL = load_robot()

@@ -15,10 +15,11 @@ import mujoco_truth as truth
 from node_harness import joint_state as node_joint_state, Peer, Process, T0_NS, TERMS
 import numpy as np
 from pinocchio_sim import DT, simulate
-from prr_dynamics_ros.core.estimation import encoder_resolution, estimate_derivatives
-from prr_dynamics_ros.core.identification import fit_friction, fit_friction_windows
-from prr_dynamics_ros.core.model import load_robot
-from prr_dynamics_ros.core.urdf import load_urdf
+from prr_dynamics_ros.core.estimation.settings import encoder_resolution
+from prr_dynamics_ros.core.estimation.offline import estimate_derivatives
+from prr_dynamics_ros.core.identification.friction import fit_friction, fit_friction_windows
+from prr_dynamics_ros.params.robot import load_robot
+from prr_dynamics_ros.params.robot import load_urdf
 from prr_dynamics_ros.tools import identify_friction
 import pytest
 from urdf_oracle import UR5

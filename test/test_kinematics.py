@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 from prr_dynamics_ros import load_robot
-from prr_dynamics_ros.core.kinematics import geometric_jacobian, joint_frames, wrench_torque
-from prr_dynamics_ros.core.urdf import load_urdf
+from prr_dynamics_ros.core.dynamics.kinematics import (geometric_jacobian, joint_frames,
+                                                       wrench_torque)
+from prr_dynamics_ros.params.robot import load_urdf
 import pytest
 from urdf_oracle import configuration, pinocchio_model, UR5
 

@@ -18,13 +18,13 @@ from pathlib import Path
 from node_harness import Peer, Process
 import pytest
 
-from prr_dynamics_ros.core import model as robot
+from prr_dynamics_ros.params.files import PACKAGE
 
 LAUNCH_FILES = ('inverse_dynamics.launch.py', 'inverse_dynamics.launch.xml')
 
 
 def test_launch_files_installed(colcon_install):
-    share = colcon_install.prefix / 'share' / robot.PACKAGE / 'launch'
+    share = colcon_install.prefix / 'share' / PACKAGE / 'launch'
     assert sorted(p.name for p in share.iterdir()) == sorted(LAUNCH_FILES)
 
 
@@ -46,7 +46,7 @@ def test_ros2_launch_demo_in_namespace(colcon_install, context, processes, peers
         env['AMENT_PREFIX_PATH'] = f'{colcon_install.env["AMENT_PREFIX_PATH"]}:{sys.prefix}'
     bag = tmp_path / 'bag'
     process = Process(colcon_install, str(ros2),
-                      ['launch', robot.PACKAGE, launch_file, 'demo:=true',
+                      ['launch', PACKAGE, launch_file, 'demo:=true',
                        f'namespace:={namespace}', f'record_bag:={bag}'],
                       tmp_path / 'launch.log', group=True, env=env)
     processes.append(process)

@@ -12,12 +12,13 @@ from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from prr_dynamics_ros.core import live
+from prr_dynamics_ros.core.estimation.live import FloatBackwardDifference
+from prr_dynamics_ros.core.live import LivePipeline, LiveSample
 from prr_dynamics_ros.schema import Drop
-from prr_dynamics_ros.core.estimation import BackwardDifference
+from prr_dynamics_ros.core.estimation.offline import BackwardDifference
 from prr_dynamics_ros.io.bag_writer import BagWriter, RecordingError
 from prr_dynamics_ros.io.messages import JointStateDecoder, OutputEncoder
-from prr_dynamics_ros.core.model import load_robot
+from prr_dynamics_ros.params.robot import load_robot
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 NAMES = ['joint1', 'joint2', 'joint3']
@@ -29,7 +30,7 @@ def uneven_stamps(count: int, seed: int = 1) -> list[int]:
 
 
 def test_backward_difference_exact_on_quadratics_with_uneven_steps():
-    estimator = live.FloatBackwardDifference()
+    estimator = FloatBackwardDifference()
     stamps = uneven_stamps(20)
     t0 = stamps[0]
     a, b, c = np.array([1.0, -2.0, 0.5]), np.array([3.0, 0.1, -4.0]), np.array([-7.0, 2.0, 9.0])
@@ -47,7 +48,7 @@ def test_backward_difference_exact_on_quadratics_with_uneven_steps():
 def test_float_estimator_matches_numpy_estimator_with_filter():
     stamps = uneven_stamps(200, seed=2)
     signal = np.random.default_rng(3).normal(size=(200, 4))
-    fast = live.FloatBackwardDifference(cutoff=30.0)
+    fast = FloatBackwardDifference(cutoff=30.0)
     reference = BackwardDifference(cutoff=30.0)
     for stamp, x in zip(stamps, signal):
         got = fast.update(stamp, x.tolist())
@@ -59,11 +60,11 @@ def test_float_estimator_matches_numpy_estimator_with_filter():
 
 def test_pipeline_warm_up_drops_and_restarts():
     model = load_robot()
-    pipeline = live.LivePipeline(model, max_gap=0.01)
+    pipeline = LivePipeline(model, max_gap=0.01)
     step = 1_000_000
     q, qd = (0.1, 0.2, 0.3), (1.0, 2.0, 3.0)
     results = [pipeline.process(k * step, NAMES, q, qd) for k in range(1, 4)]
-    assert results[:2] == [None, None] and isinstance(results[2], live.LiveSample)
+    assert results[:2] == [None, None] and isinstance(results[2], LiveSample)
     assert pipeline.process(4 * step, ['joint1', 'joint2'], q[:2], qd[:2]) == Drop.MISSING_JOINT
     assert pipeline.process(4 * step, NAMES, q[:2], qd) == Drop.MISMATCHED_LENGTHS
     assert pipeline.process(4 * step, NAMES, q, qd[:1]) == Drop.MISMATCHED_LENGTHS
@@ -78,7 +79,7 @@ def test_pipeline_warm_up_drops_and_restarts():
         Drop.MISSING_JOINT: 1, Drop.DUPLICATE_JOINT: 1, Drop.MISMATCHED_LENGTHS: 2,
         Drop.NOT_FINITE: 2, Drop.NON_INCREASING_STAMP: 2, Drop.NOT_FINITE_RESULT: 1}
     # a gap longer than max_gap restarts: 2 more warm-up samples
-    assert isinstance(pipeline.process(5 * step, NAMES, q, qd), live.LiveSample)
+    assert isinstance(pipeline.process(5 * step, NAMES, q, qd), LiveSample)
     stamps = [100 * step, 101 * step, 102 * step]
     assert [pipeline.process(s, NAMES, q, qd) is None for s in stamps] == [True, True, False]
     assert pipeline.restarts == 1
@@ -90,7 +91,7 @@ def test_pipeline_warm_up_drops_and_restarts():
 
 def test_pipeline_permuted_and_extra_joints_leave_inputs_untouched():
     model = load_robot()
-    pipeline = live.LivePipeline(model)
+    pipeline = LivePipeline(model)
     names = ['extra', 'joint3', 'joint1', 'joint2']
     position, velocity = [math.nan, 0.3, 0.1, 0.2], [math.inf, 3.0, 1.0, 2.0]
     copies = (list(names), list(position), list(velocity))

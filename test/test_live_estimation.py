@@ -11,10 +11,12 @@ import numpy as np
 import pytest
 from scipy.linalg import solve_discrete_lyapunov
 
-from prr_dynamics_ros.core import live
-from prr_dynamics_ros.core.estimation import REVOLUTE_RESOLUTION
-from prr_dynamics_ros.core.model import load_robot
-from prr_dynamics_ros.core.trajectory import report_trajectory
+from prr_dynamics_ros.core.estimation.live import FloatKalman, kalman_gain
+from prr_dynamics_ros.core.estimation.settings import DEFAULT_ESTIMATOR, SNAP_NOISE
+from prr_dynamics_ros.core.live import LivePipeline, LiveSample
+from prr_dynamics_ros.core.estimation.settings import REVOLUTE_RESOLUTION
+from prr_dynamics_ros.params.robot import load_robot
+from prr_dynamics_ros.core.robot.prr import report_trajectory
 from prr_dynamics_ros.schema import Drop
 
 REPO = Path(__file__).resolve().parent.parent
@@ -44,7 +46,7 @@ def test_gain_is_the_limit_of_the_kalman_recursion():
             prior = transition @ covariance @ transition.T + process
             gain = prior @ observe.T @ np.linalg.inv(observe @ prior @ observe.T + noise)
             covariance = (np.eye(4) - gain @ observe) @ prior
-        got = np.array(live.kalman_gain(h, sq, sv if velocity else None, s))
+        got = np.array(kalman_gain(h, sq, sv if velocity else None, s))
         np.testing.assert_allclose(got, gain, rtol=1e-6)
 
 
@@ -55,7 +57,7 @@ def test_kalman_noise_is_the_filter_noise_gain():
     # of an RMS over ~20 000 samples correlated over ~50 (±~7 %): ±25 %.
     h, count = 1e-3, 20_000
     sq, sv = 2e-5, 0.01
-    estimator = live.FloatKalman([sq * math.sqrt(12)], [sv], [live.SNAP_NOISE], stamp_jitter=0)
+    estimator = FloatKalman([sq * math.sqrt(12)], [sv], [SNAP_NOISE], stamp_jitter=0)
     rng = np.random.default_rng(2)
     t = np.arange(count) * h
     q = 0.3 + 0.5 * t - 0.2 * t ** 2 + 0.05 * t ** 3
@@ -65,7 +67,7 @@ def test_kalman_noise_is_the_filter_noise_gain():
     zv = qd + sv * rng.standard_normal(count)
     out = [estimator.update(T0 + k * 1_000_000, [zq[k]], [zv[k]]) for k in range(count)]
     got = np.array([o[1][0] if o else np.nan for o in out])
-    gain = np.array(live.kalman_gain(h, sq, sv, live.SNAP_NOISE))
+    gain = np.array(kalman_gain(h, sq, sv, SNAP_NOISE))
     a = (np.eye(4) - gain @ np.eye(4)[:2]) @ _transition(h)
     sigma = solve_discrete_lyapunov(a, gain @ np.diag([sq ** 2, sv ** 2]) @ gain.T,
                                     method='bilinear')
@@ -79,7 +81,7 @@ def test_kalman_response_to_a_sine_is_its_transfer_function():
     # G(ω) = e₂ᵀ (I − A e^{−iωh})⁻¹ K [1, iω] against the true −ω².  The simulated 2 Hz
     # response must match it (amplitude and phase), and its lag −arg(G/−ω²)/ω ≤ 20 ms.
     h = 1e-3
-    estimator = live.FloatKalman([REVOLUTE_RESOLUTION], [0.01], [live.SNAP_NOISE])
+    estimator = FloatKalman([REVOLUTE_RESOLUTION], [0.01], [SNAP_NOISE])
     w = 2 * math.pi * 2.0
     t = np.arange(6000) * h
     out = [estimator.update(T0 + k * 1_000_000, [math.sin(w * tk)], [w * math.cos(w * tk)])
@@ -89,7 +91,7 @@ def test_kalman_response_to_a_sine_is_its_transfer_function():
     basis = np.stack([np.sin(w * t[2:][body]), np.cos(w * t[2:][body])], 1)
     (s, c), *_ = np.linalg.lstsq(basis, qdd[body] / -(w * w), rcond=None)
     measured = complex(s, c)  # relative response: amplitude and phase lead
-    gain = np.array(live.kalman_gain(h, estimator.position_noise[0], 0.01, live.SNAP_NOISE))
+    gain = np.array(kalman_gain(h, estimator.position_noise[0], 0.01, SNAP_NOISE))
     a = (np.eye(4) - gain @ np.eye(4)[:2]) @ _transition(h)
     response = (np.linalg.solve(np.eye(4) - a * np.exp(-1j * w * h), gain @ [1.0, 1j * w])[2]
                 / -(w * w))
@@ -99,12 +101,12 @@ def test_kalman_response_to_a_sine_is_its_transfer_function():
 
 def test_kalman_pipeline_warm_up_restarts_and_bad_samples():
     model = load_robot()
-    pipeline = live.LivePipeline(model, max_gap=0.01, estimator=live.DEFAULT_ESTIMATOR)
+    pipeline = LivePipeline(model, max_gap=0.01, estimator=DEFAULT_ESTIMATOR)
     assert pipeline.estimator == 'kalman'
     step = 1_000_000
     q, qd = (0.1, 0.2, 0.3), (1.0, 2.0, 3.0)
     results = [pipeline.process(k * step, NAMES, q, qd) for k in range(1, 5)]
-    assert results[:2] == [None, None] and all(isinstance(r, live.LiveSample)
+    assert results[:2] == [None, None] and all(isinstance(r, LiveSample)
                                                for r in results[2:])
     assert pipeline.process(5 * step, NAMES, q, (0.0, 1e200, 0.0)) == Drop.NOT_FINITE_RESULT
     # the bad sample is in the filter's state: it restarts (2 warm-up samples)
@@ -119,7 +121,7 @@ def test_kalman_pipeline_warm_up_restarts_and_bad_samples():
 
 
 def test_kalman_period_change_derives_the_gain_again():
-    estimator = live.FloatKalman([1e-5], [0.01], [live.SNAP_NOISE])
+    estimator = FloatKalman([1e-5], [0.01], [SNAP_NOISE])
     stamp = T0
     for k in range(400):
         stamp += 1_000_000 if k < 200 else 4_000_000  # 1 kHz, then 250 Hz
@@ -133,7 +135,7 @@ def test_kalman_period_change_derives_the_gain_again():
 def test_clean_report_trajectory_after_warm_up(estimator, bound):
     # the report's trajectory with exact velocities: maximum error after 0.3 s
     model = load_robot()
-    pipeline = live.LivePipeline(model, estimator=estimator)
+    pipeline = LivePipeline(model, estimator=estimator)
     t = np.arange(0.0, 2 * math.pi, 1e-3)
     q, qd, qdd = report_trajectory(t)
     exact = model.inverse_dynamics(q, qd, qdd).torque
@@ -154,7 +156,7 @@ def test_kalman_restarts_after_lost_messages(hole):
     # torques after it are off by what q̈ changed, within the peak) and is back within the
     # clean bound 0.3 s on, with no output lost.
     model = load_robot()
-    pipeline = live.LivePipeline(model, estimator='kalman')
+    pipeline = LivePipeline(model, estimator='kalman')
     t = np.arange(0.0, 2 * math.pi, 1e-3)
     q, qd, qdd = report_trajectory(t)
     exact = model.inverse_dynamics(q, qd, qdd).torque
@@ -178,8 +180,8 @@ def test_kalman_restarts_after_lost_messages(hole):
 def test_acceleration_cutoff_filters_the_kalman_output():
     model = load_robot()
     rng = np.random.default_rng(3)
-    plain = live.LivePipeline(model, estimator='kalman')
-    filtered = live.LivePipeline(model, acceleration_cutoff=5.0, estimator='kalman')
+    plain = LivePipeline(model, estimator='kalman')
+    filtered = LivePipeline(model, acceleration_cutoff=5.0, estimator='kalman')
     out = {id(plain): [], id(filtered): []}
     for k in range(3000):
         qd = (0.01 * rng.standard_normal(3)).tolist()
@@ -201,14 +203,14 @@ def test_acceleration_cutoff_filters_the_kalman_output():
 ])
 def test_bad_live_settings(kwargs, match):
     with pytest.raises(ValueError, match=match):
-        live.LivePipeline(load_robot(), **kwargs)
+        LivePipeline(load_robot(), **kwargs)
 
 
 FIRST_SAMPLES = '''
 import sys
 sys.path.insert(0, {repo!r})
-from prr_dynamics_ros.core import live
-kalman = live.FloatKalman([1e-4] * 7, [0.01] * 7, [1e4] * 7)
+from prr_dynamics_ros.core.estimation.live import FloatKalman
+kalman = FloatKalman([1e-4] * 7, [0.01] * 7, [1e4] * 7)
 before = set(sys.modules)
 estimates = [kalman.update(k * 1_000_000, [0.001 * k] * 7, [1.0] * 7) for k in range(1, 20)]
 assert estimates[-1] is not None

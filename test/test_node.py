@@ -28,10 +28,10 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 import yaml
 
-from prr_dynamics_ros.core import model as robot
-from prr_dynamics_ros.core.estimation import central_difference
+from prr_dynamics_ros.core.model import RobotModel
+from prr_dynamics_ros.core.estimation.offline import central_difference
 from prr_dynamics_ros.ros import rclpy_adapter
-from prr_dynamics_ros.core.trajectory import report_trajectory
+from prr_dynamics_ros.core.robot.prr import report_trajectory
 
 NAMES = ['joint1', 'joint2', 'joint3']
 REPO = Path(__file__).resolve().parent.parent
@@ -59,7 +59,7 @@ KALMAN_BOUND = 0.03
 KALMAN_SETTLE = 300
 
 
-def trajectory_peak(model: robot.RobotModel, term: str) -> np.ndarray:
+def trajectory_peak(model: RobotModel, term: str) -> np.ndarray:
     """Return the peak of ``term`` per joint over one period of the report trajectory."""
     samples = [sample(k) for k in range(0, 6284, 2)]
     exact = model.inverse_dynamics(*(np.array([s[i] for s in samples]) for i in (1, 2, 3)))
@@ -71,7 +71,7 @@ def settled(first_k: int, ks) -> list[int]:
     return [k for k in ks if k >= first_k + KALMAN_SETTLE]
 
 
-def check_outputs(peer: Peer, model: robot.RobotModel, ks, terms=('torque', 'inertia',
+def check_outputs(peer: Peer, model: RobotModel, ks, terms=('torque', 'inertia',
                   'coriolis', 'gravity'), estimated_velocity: bool = False,
                   kalman_settled=None) -> None:
     """

@@ -20,7 +20,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
 from prr_dynamics_ros import load_robot
-from prr_dynamics_ros.core.kinematics import wrench_torque
+from prr_dynamics_ros.core.dynamics.kinematics import wrench_torque
 
 NAMES = ['joint1', 'joint2', 'joint3']
 FORCE = np.array([0.0, 80.0, -60.0])   # N, in the tip link's frame

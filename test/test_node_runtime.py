@@ -28,9 +28,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from prr_dynamics_ros.core import model as robot
-from prr_dynamics_ros.core.trajectory import report_trajectory
-from prr_dynamics_ros.core.wrench import body_wrench, link_frames, wrench_effort
+from prr_dynamics_ros.core.model import RobotModel
+from prr_dynamics_ros.core.robot.prr import report_trajectory
+from prr_dynamics_ros.core.dynamics.wrench import body_wrench, link_frames, wrench_effort
 from prr_dynamics_ros.ros import description
 
 NAMES = ['joint1', 'joint2', 'joint3']
@@ -63,7 +63,7 @@ def set_each(peer: Peer, values: dict, node: str = '/inverse_dynamics'):
     return call(peer, SetParameters, f'{node}/set_parameters', request).results
 
 
-def which_model(peer: Peer, stamp: int, models: list[robot.RobotModel], q) -> int:
+def which_model(peer: Peer, stamp: int, models: list[RobotModel], q) -> int:
     """Index of the model whose gravity term and B(q) this sample's outputs hold (-1: none)."""
     outputs = peer.outputs(stamp)
     gravity = np.array(outputs[f'{peer.topics[0].rsplit("/", 1)[0]}/gravity'].effort)

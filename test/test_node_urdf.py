@@ -17,8 +17,9 @@ from node_harness import joint_state, Peer, Process, run, sample, stamp_ns, star
 import numpy as np
 import pytest
 
-from prr_dynamics_ros.core.model import load_robot, RobotModel
-from prr_dynamics_ros.core.urdf import load_urdf
+from prr_dynamics_ros.params.robot import load_robot
+from prr_dynamics_ros.core.model import RobotModel
+from prr_dynamics_ros.params.robot import load_urdf
 from urdf_oracle import pinocchio_model, pinocchio_terms, UR5
 
 DT_NS = 1_000_000

@@ -11,8 +11,8 @@ from oracles import (config_of, DEFAULTS, lagrange_prr, pinocchio_prr, random_pa
                      random_states)
 from urdf_oracle import configuration, PANDA, PANDA_FINGERS, pinocchio_model
 from prr_dynamics_ros import load_robot
-from prr_dynamics_ros.core.rnea import rnea_recursion
-from prr_dynamics_ros.core.urdf import load_urdf
+from prr_dynamics_ros.core.dynamics.rnea import rnea_recursion
+from prr_dynamics_ros.params.robot import load_urdf
 
 CASES = [pytest.param(DEFAULTS, id='report-parameters'),
          pytest.param(random_parameters(7), id='random-parameters')]

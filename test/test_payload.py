@@ -12,10 +12,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from prr_dynamics_ros.core.chain import combine_inertials, Link, Transform, with_payload
-from prr_dynamics_ros.core.model import (ConfigError, default_config_path, load_robot,
-                                         read_parameters)
-from prr_dynamics_ros.core.robot_source import payload
+from prr_dynamics_ros.core.robot.chain import combine_inertials, Link, Transform, with_payload
+from prr_dynamics_ros.core.errors import ConfigError
+from prr_dynamics_ros.params.files import default_config_path, read_parameters
+from prr_dynamics_ros.params.robot import load_robot
+from prr_dynamics_ros.params.robot import payload
 from prr_dynamics_ros.tools.cli import add_robot_arguments, robot_from_arguments
 from urdf_oracle import pinocchio_model, pinocchio_terms, UR5
 

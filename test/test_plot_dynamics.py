@@ -8,7 +8,7 @@ import numpy as np
 from prr_dynamics_ros import load_robot, schema
 from prr_dynamics_ros.io.bags import BagError
 from prr_dynamics_ros.tools.plot_dynamics import envelope, main, plot_bag, read_dynamics
-from prr_dynamics_ros.tools.process_bag import process
+from prr_dynamics_ros.tools.bag_processing import process
 import pytest
 from rosbags.highlevel import AnyReader
 

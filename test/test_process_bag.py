@@ -16,8 +16,8 @@ from bag_tools import (check_mcap_indexes, joint_state, JOINT_STATE, long_trajec
                        MODEL_NAMES, ORDER, read_bag, REPO, run_on_terminal, run_tool, serialize,
                        stamp_ns, String, trajectory, trajectory_messages, tree_hash, write_bag)
 import numpy as np
-from prr_dynamics_ros.core.model import load_robot
-from prr_dynamics_ros.tools.process_bag import process
+from prr_dynamics_ros.params.robot import load_robot
+from prr_dynamics_ros.tools.bag_processing import process
 import pytest
 from rosbags.rosbag2 import Reader
 

@@ -14,11 +14,14 @@ import numpy as np
 import pytest
 import yaml
 
-from prr_dynamics_ros.core import robot_source
+from prr_dynamics_ros.params import robot as robot_source
 from prr_dynamics_ros.tools.cli import add_robot_arguments, robot_from_arguments
-from prr_dynamics_ros.core.model import (ConfigError, load_robot, read_parameters,
-                                         validate_parameters)
-from prr_dynamics_ros.core.urdf import load_urdf, resolve_path, UrdfError
+from prr_dynamics_ros.core.errors import ConfigError
+from prr_dynamics_ros.params.robot import load_robot
+from prr_dynamics_ros.params.files import read_parameters
+from prr_dynamics_ros.params.prr import validate_parameters
+from prr_dynamics_ros.params.robot import load_urdf, resolve_path
+from prr_dynamics_ros.core.errors import UrdfError
 from urdf_oracle import UR5
 
 REPO = Path(__file__).resolve().parent.parent
@@ -64,7 +67,7 @@ def test_params_file_the_node_declares_loads_in_the_offline_tools(context, tmp_p
 
 def test_node_settings_are_named_once_for_node_and_offline_tools(tmp_path, monkeypatch):
     """A setting added to the registry (as the node declares it) loads offline, unchanged."""
-    from prr_dynamics_ros.core import node_settings
+    from prr_dynamics_ros.params import node as node_settings
     values = {**read_parameters(REPO / 'config' / 'prr.yaml'), 'new_setting': 3}
     path = _params_file(tmp_path / 'node.yaml', values)
     for load in (load_robot, lambda p: robot_options('--config', str(p))):

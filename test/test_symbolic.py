@@ -17,7 +17,7 @@ import sympy as sp
 import yaml
 
 from prr_dynamics_ros.tools import symbolic
-from prr_dynamics_ros.core.model import load_robot
+from prr_dynamics_ros.params.robot import load_robot
 
 NAMES = {name: sp.Symbol(name) for name in
          'q1 q2 q3 qd1 qd2 qd3 qdd1 qdd2 qdd3 a2 a3 lc2 lc3 m1 m2 m3 I2 I3 g'.split()}

@@ -5,7 +5,7 @@ import pytest
 
 from urdf_oracle import PANDA, PANDA_FINGERS, UR5
 from prr_dynamics_ros import load_robot
-from prr_dynamics_ros.core.urdf import load_urdf
+from prr_dynamics_ros.params.robot import load_urdf
 
 ROBOTS = {'prr': load_robot, 'ur5': lambda: load_urdf(UR5),
           'panda': lambda: load_urdf(PANDA, fixed_joints=PANDA_FINGERS)}

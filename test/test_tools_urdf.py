@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from bag_tools import JOINT_STATE, joint_state, read_bag, run_tool, serialize, stamp_ns, write_bag
-from prr_dynamics_ros.core.urdf import load_urdf
+from prr_dynamics_ros.params.robot import load_urdf
 from urdf_oracle import UR5
 
 RATE = 1000.0

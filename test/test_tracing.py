@@ -4,8 +4,8 @@ import numpy as np
 
 from oracles import random_states
 from prr_dynamics_ros import load_robot
-from prr_dynamics_ros.core.rnea import rnea_recursion
-from prr_dynamics_ros.core.tracing import Trace
+from prr_dynamics_ros.core.dynamics.rnea import rnea_recursion
+from prr_dynamics_ros.core.codegen.tracing import Trace
 
 
 def test_folding_and_shared_subexpressions():

@@ -11,7 +11,9 @@ import pytest
 from urdf_oracle import (PANDA, PANDA_FINGERS, ROBOTS, UR5, pinocchio_model, pinocchio_terms,
                          prune, random_urdf)
 from prr_dynamics_ros import ConfigError, load_robot
-from prr_dynamics_ros.core.urdf import describe, load_urdf, rpy_matrix, urdf_chain, UrdfError
+from prr_dynamics_ros.core.robot.urdf import describe, rpy_matrix, urdf_chain
+from prr_dynamics_ros.params.robot import load_urdf
+from prr_dynamics_ros.core.errors import UrdfError
 
 REPO = Path(__file__).resolve().parent.parent
 PRR_URDF = REPO / 'urdf' / 'prr.urdf'

@@ -12,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from prr_dynamics_ros.core import urdf
-from prr_dynamics_ros.core.wrench import body_wrench, link_frames, wrench_effort
+from prr_dynamics_ros.core.robot import urdf
+from prr_dynamics_ros.core.dynamics.wrench import body_wrench, link_frames, wrench_effort
 from urdf_oracle import configuration, pinocchio_model, UR5
 
 
@@ -43,7 +43,7 @@ def test_wrench_effort_against_pinocchio_fext(frame):
 
 
 def test_prr_link_names_and_base():
-    from prr_dynamics_ros.core.model import load_robot
+    from prr_dynamics_ros.params.robot import load_robot
 
     chain = load_robot().chain
     frames = link_frames(None, chain)

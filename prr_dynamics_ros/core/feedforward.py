@@ -18,11 +18,8 @@ from typing import Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .model import ConfigError, RobotModel
-
-
-class TrajectoryError(ValueError):
-    """A trajectory that cannot be used: the reason in words."""
+from .errors import ConfigError, TrajectoryError
+from .model import RobotModel
 
 
 @dataclass(frozen=True)

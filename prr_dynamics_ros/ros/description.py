@@ -21,7 +21,7 @@ from typing import Any, Callable
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
-from ..core.model import ConfigError
+from ..core.errors import ConfigError
 
 #: The parameter and its choices; the first is the default.
 PARAMETER = 'robot_description_source'

@@ -28,9 +28,12 @@ from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 
 from .. import schema
-from ..core import external, model as robot
-from ..core.external import ExternalTorqueStage
-from ..core.node_settings import COLLISION_TIMING
+from ..core.effort.collision import collision_thresholds, CollisionDetector
+from ..core.effort.external import EFFORT_KINDS, EXTERNAL_METHODS, ExternalTorqueStage
+from ..core.errors import ConfigError
+from ..core.model import RobotModel
+from ..params.values import at_least
+from ..params.node import COLLISION_TIMING
 from ..io.bag_writer import BagWriter
 from ..io.messages import OutputEncoder, WrenchEncoder
 
@@ -38,25 +41,25 @@ _TYPES = {schema.JOINT_STATE_TYPE: JointState, schema.WRENCH_STAMPED_TYPE: Wrenc
           schema.BOOL_TYPE: Bool}
 
 
-def effort_stage(values: dict[str, Any], model: robot.RobotModel) -> ExternalTorqueStage | None:
+def effort_stage(values: dict[str, Any], model: RobotModel) -> ExternalTorqueStage | None:
     """Return the external-torque stage the settings ask for (``None``: effort ignored)."""
     kind = values['effort_kind']
-    if kind not in external.EFFORT_KINDS:
-        raise robot.ConfigError(f'effort_kind must be one of {", ".join(external.EFFORT_KINDS)}'
-                                f', got {kind!r}')
+    if kind not in EFFORT_KINDS:
+        raise ConfigError(f'effort_kind must be one of {", ".join(EFFORT_KINDS)}'
+                          f', got {kind!r}')
     method = values['external_method']
-    if method not in external.EXTERNAL_METHODS:
-        raise robot.ConfigError(f'external_method must be one of '
-                                f'{", ".join(external.EXTERNAL_METHODS)}, got {method!r}')
-    gain = robot.at_least('observer_gain', values['observer_gain'], 0.0, strict=True)
-    damping = robot.at_least('wrench_damping', values['wrench_damping'], 0.0, strict=False)
+    if method not in EXTERNAL_METHODS:
+        raise ConfigError(f'external_method must be one of '
+                          f'{", ".join(EXTERNAL_METHODS)}, got {method!r}')
+    gain = at_least('observer_gain', values['observer_gain'], 0.0, strict=True)
+    damping = at_least('wrench_damping', values['wrench_damping'], 0.0, strict=False)
     timing = {keyword: values[name] for name, keyword in COLLISION_TIMING.items()}
     try:
-        thresholds = external.collision_thresholds(values['collision_thresholds'] or [],
-                                                   model.dof)
-        external.CollisionDetector([], model.dof, **timing)   # checks the timing settings
+        thresholds = collision_thresholds(values['collision_thresholds'] or [],
+                                          model.dof)
+        CollisionDetector([], model.dof, **timing)   # checks the timing settings
     except (ValueError, TypeError) as error:
-        raise robot.ConfigError(str(error)) from None
+        raise ConfigError(str(error)) from None
     if kind == 'ignore':
         return None
     return ExternalTorqueStage(model, kind, method, gain, thresholds, damping, **timing)

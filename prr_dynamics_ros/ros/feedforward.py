@@ -19,7 +19,8 @@ import numpy as np
 from rclpy.qos import QoSProfile
 from trajectory_msgs.msg import JointTrajectory
 
-from ..core.feedforward import feedforward, TrajectoryError
+from ..core.feedforward import feedforward
+from ..core.errors import TrajectoryError
 
 #: Input and output topics (private: under the node's name).
 TRAJECTORY = '~/trajectory'

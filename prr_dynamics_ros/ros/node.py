@@ -34,10 +34,16 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from .. import schema
-from ..core import live, model as robot, robot_source
-from ..core.node_settings import EFFORT_SETTINGS, NODE_SETTINGS, RCLPY_PARAMETERS
+from ..core import live
+from ..core.errors import ConfigError
+from ..core.model import RobotModel
+from ..io.bag_writer import BagWriter as BagRecorder, RecordingError, STORAGES
 from ..io.messages import DecodedJointState, JointStateDecoder, OutputEncoder
-from ..io.bag_writer import STORAGES, BagWriter as BagRecorder, RecordingError
+from ..params import robot as robot_source
+from ..params.files import default_config_path, NODE_NAME, read_parameters
+from ..params.node import EFFORT_SETTINGS, NODE_SETTINGS, RCLPY_PARAMETERS
+from ..params.prr import ROBOT_PARAMETERS
+from ..params.values import at_least
 from . import (description, diagnostics, feedforward, parameters, rclpy_adapter, shutdown,
                wrench_input)
 from .effort_outputs import effort_stage, EffortOutputs
@@ -78,23 +84,23 @@ def parameter_values(node: Node, defaults: dict[str, Any], undeclared: dict[str,
 
 def _depth(name: str, value: Any) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise robot.ConfigError(f'{name} must be an integer >= 1, got {value!r}')
+        raise ConfigError(f'{name} must be an integer >= 1, got {value!r}')
     return value
 
 
 def _choice(name: str, value: Any, choices: Sequence[str]) -> str:
     if value not in choices:
-        raise robot.ConfigError(f'{name} must be one of {", ".join(choices)}, got {value!r}')
+        raise ConfigError(f'{name} must be one of {", ".join(choices)}, got {value!r}')
     return value
 
 
 def _positive(name: str, value: Any, allow_empty: bool = False) -> float | list[float]:
     """Check one number > 0 or a list of them (one per joint; checked against the robot later)."""
     if not isinstance(value, list):
-        return robot.at_least(name, value, 0.0, strict=True)
+        return at_least(name, value, 0.0, strict=True)
     if not value and not allow_empty:
-        raise robot.ConfigError(f'{name} must be a number > 0 or one per joint, got []')
-    return [robot.at_least(f'{name}[{i}]', v, 0.0, strict=True) for i, v in enumerate(value)]
+        raise ConfigError(f'{name} must be a number > 0 or one per joint, got []')
+    return [at_least(f'{name}[{i}]', v, 0.0, strict=True) for i, v in enumerate(value)]
 
 
 def estimator_options(settings: dict[str, Any]) -> dict[str, Any]:
@@ -113,26 +119,26 @@ def validate_settings(values: dict[str, Any]) -> dict[str, Any]:
     checked = {
         'input_qos_depth': _depth('input_qos_depth', values['input_qos_depth']),
         'output_qos_depth': _depth('output_qos_depth', values['output_qos_depth']),
-        'max_gap': robot.at_least('max_gap', values['max_gap'], 0.0, strict=True),
-        'acceleration_cutoff': robot.at_least('acceleration_cutoff',
-                                              values['acceleration_cutoff'], 0.0, strict=False),
+        'max_gap': at_least('max_gap', values['max_gap'], 0.0, strict=True),
+        'acceleration_cutoff': at_least('acceleration_cutoff',
+                                        values['acceleration_cutoff'], 0.0, strict=False),
         'record_storage': _choice('record_storage', values['record_storage'], tuple(STORAGES)),
-        'warn_throttle_period': robot.at_least('warn_throttle_period',
-                                               values['warn_throttle_period'], 0.0, strict=False),
+        'warn_throttle_period': at_least('warn_throttle_period',
+                                         values['warn_throttle_period'], 0.0, strict=False),
         'executor': _choice('executor', values['executor'], EXECUTORS),
         'estimator': _choice('estimator', values['estimator'], live.LIVE_METHODS),
         'position_resolution': _positive('position_resolution', values['position_resolution'],
                                          allow_empty=True),
         'velocity_noise': _positive('velocity_noise', values['velocity_noise']),
-        'stamp_jitter': robot.at_least('stamp_jitter', values['stamp_jitter'], 0.0,
-                                       strict=False),
+        'stamp_jitter': at_least('stamp_jitter', values['stamp_jitter'], 0.0,
+                                 strict=False),
         'snap_noise': _positive('snap_noise', values['snap_noise']),
-        'tool_wrench_timeout': robot.at_least('tool_wrench_timeout',
-                                              values['tool_wrench_timeout'], 0.0, strict=True),
+        'tool_wrench_timeout': at_least('tool_wrench_timeout',
+                                        values['tool_wrench_timeout'], 0.0, strict=True),
     }
     if not isinstance(values['record_bag'], str):
-        raise robot.ConfigError(f'record_bag must be a path (string), got '
-                                f'{values["record_bag"]!r}')
+        raise ConfigError(f'record_bag must be a path (string), got '
+                          f'{values["record_bag"]!r}')
     checked['record_bag'] = values['record_bag']
     return checked
 
@@ -148,23 +154,23 @@ class InverseDynamicsNode(Node):
     (``None``: ``sys.argv``), for the public fallback of :mod:`.rclpy_adapter`.
     """
 
-    def __init__(self, node_name: str = robot.NODE_NAME,
+    def __init__(self, node_name: str = NODE_NAME,
                  arguments: Sequence[str] | None = None, **kwargs: Any) -> None:
         # Parameters are declared here, not from the overrides: rclpy cannot declare an
         # override without a type (an empty list, as in "fixed_joints: []").
         super().__init__(node_name, **kwargs)
-        defaults = robot.read_parameters(robot.default_config_path())
+        defaults = read_parameters(default_config_path())
         defaults.update(NODE_SETTINGS)
         defaults.update(robot_source.URDF_PARAMETERS)
         defaults.update(robot_source.PAYLOAD_PARAMETERS)
-        for name in (*robot.ROBOT_PARAMETERS, *NODE_SETTINGS, *robot_source.URDF_PARAMETERS,
+        for name in (*ROBOT_PARAMETERS, *NODE_SETTINGS, *robot_source.URDF_PARAMETERS,
                      *robot_source.PAYLOAD_PARAMETERS):
             if not self.has_parameter(name):
                 try:
                     self.declare_parameter(name, defaults.get(name),
                                            parameters.descriptor(name))
                 except InvalidParameterValueException as error:
-                    raise robot.ConfigError(f'{name}: {error}') from None
+                    raise ConfigError(f'{name}: {error}') from None
         undeclared, self.overrides_path = rclpy_adapter.undeclared_overrides(
             self, sys.argv if arguments is None else arguments)
         values = parameter_values(self, defaults, undeclared)
@@ -235,7 +241,7 @@ class InverseDynamicsNode(Node):
                     ignored=(*NODE_SETTINGS, *RCLPY_PARAMETERS)))
                 return
             built = self._build(self.runtime.values, True)
-        except robot.ConfigError:
+        except ConfigError:
             self._description_text = previous
             raise
         self._apply(parameters.Change(('robot_description (topic)',), self.runtime.values,
@@ -264,7 +270,7 @@ class InverseDynamicsNode(Node):
                       for publisher, msgtype in zip(self._output_publishers, output_types)]
         return recorder, connection, recordings
 
-    def _new_pipeline(self, model: robot.RobotModel, settings: dict[str, Any]
+    def _new_pipeline(self, model: RobotModel, settings: dict[str, Any]
                       ) -> live.LivePipeline:
         """
         Return the per-sample pipeline of ``model``: the estimator of ``settings``.
@@ -278,7 +284,7 @@ class InverseDynamicsNode(Node):
                                      external=effort_stage(self._effort_values, model),
                                      **estimator_options(settings))
         except ValueError as error:  # a per-joint list of the wrong length
-            raise robot.ConfigError(str(error)) from None
+            raise ConfigError(str(error)) from None
 
     def _build(self, values: dict[str, Any], model_changed: bool
                ) -> tuple[dict[str, Any], robot_source.RobotSource | None,
@@ -300,11 +306,11 @@ class InverseDynamicsNode(Node):
                                                   ignored=(*NODE_SETTINGS, *RCLPY_PARAMETERS))
             model = source.model
             if model.joint_names != self.model.joint_names:
-                raise robot.ConfigError(f'the new robot has joints {model.joint_names}, the '
-                                        f'running one {self.model.joint_names}: restart the '
-                                        f'node to change joints')
+                raise ConfigError(f'the new robot has joints {model.joint_names}, the '
+                                  f'running one {self.model.joint_names}: restart the '
+                                  f'node to change joints')
             if schema.published_terms(model) != schema.published_terms(self.model):
-                raise robot.ConfigError(
+                raise ConfigError(
                     'the change would add or remove the friction output topic: restart the '
                     'node with friction set (a tiny value keeps the topic) to change that')
         else:
@@ -446,9 +452,9 @@ def main(args: Sequence[str] | None = None) -> int:
     the node destroyed and rclpy shut down (:mod:`.shutdown`).
     """
     with shutdown.StopRequest() as stop:
-        node = shutdown.start_node('inverse_dynamics_node', robot.NODE_NAME, args,
+        node = shutdown.start_node('inverse_dynamics_node', NODE_NAME, args,
                                    lambda: InverseDynamicsNode(arguments=args),
-                                   (robot.ConfigError, RecordingError))
+                                   (ConfigError, RecordingError))
         if node is None:
             return EXIT_INVALID
         executor, executor_path = rclpy_adapter.make_executor(node, node.settings['executor'])
@@ -463,7 +469,7 @@ def main(args: Sequence[str] | None = None) -> int:
             summary = node.close()
             executor.shutdown()
             node.destroy_node()
-            rclpy.logging.get_logger(robot.NODE_NAME).info(summary)
+            rclpy.logging.get_logger(NODE_NAME).info(summary)
             rclpy.try_shutdown()
         return 0
 

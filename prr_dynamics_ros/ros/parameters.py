@@ -30,9 +30,11 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
                                 SetParametersResult)
 from rclpy.parameter import Parameter
 
-from ..core import model as robot
-from ..core.node_settings import EFFORT_SETTINGS
-from ..core.robot_source import PAYLOAD_PARAMETERS, URDF_PARAMETERS
+from ..core.errors import ConfigError
+from ..core.robot.prr import LINKS
+from ..params.node import EFFORT_SETTINGS
+from ..params.prr import ROBOT_PARAMETERS
+from ..params.robot import PAYLOAD_PARAMETERS, URDF_PARAMETERS
 
 _INF = math.inf
 _LINK = {
@@ -54,7 +56,7 @@ DESCRIPTIONS: dict[str, tuple[str, str, Any, Any]] = {
     'friction.coulomb': ('Coulomb friction per joint (>= 0), the friction term',
                          'N or N·m', None, None),
     **{f'{link}.{key}': (f'PRR {link}: {text}', unit, low, high)
-       for link in robot.LINKS for key, (text, unit, low, high) in _LINK.items()},
+       for link in LINKS for key, (text, unit, low, high) in _LINK.items()},
     'payload.mass': ('mass of a payload rigidly attached to the tip link (0 = none), added '
                      'to the link with the parallel-axis theorem', 'kg', 0.0, _INF),
     'payload.com': ("payload centre of mass in the tip link's frame", 'm', None, None),
@@ -119,7 +121,7 @@ DESCRIPTIONS: dict[str, tuple[str, str, Any, Any]] = {
 READ_AT_START = ('input_qos_depth', 'output_qos_depth', 'record_bag', 'record_storage',
                  'executor', 'robot_description_source', *EFFORT_SETTINGS)
 #: Parameters whose change rebuilds the robot model.
-MODEL_PARAMETERS = frozenset((*robot.ROBOT_PARAMETERS, *URDF_PARAMETERS, *PAYLOAD_PARAMETERS))
+MODEL_PARAMETERS = frozenset((*ROBOT_PARAMETERS, *URDF_PARAMETERS, *PAYLOAD_PARAMETERS))
 
 
 def descriptor(name: str) -> ParameterDescriptor:
@@ -202,7 +204,7 @@ class RuntimeParameters:
         model_changed = any(name in MODEL_PARAMETERS for name in changed)
         try:
             built = self._build(values, model_changed)
-        except (robot.ConfigError, ValueError) as error:
+        except (ConfigError, ValueError) as error:
             return SetParametersResult(successful=False, reason=str(error))
         self._pending = Change(tuple(changed), values, built, model_changed)
         return SetParametersResult(successful=True)

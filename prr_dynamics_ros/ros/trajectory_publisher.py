@@ -25,12 +25,14 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
 
-from ..core import model as robot
+from ..core.errors import ConfigError
+from ..params.files import default_config_path, read_parameters
+from ..params.values import at_least, numbers
 
 from .. import schema
 from . import rclpy_adapter, shutdown
 from .node import EXECUTORS, EXIT_INVALID, plain_value
-from ..core.trajectory import AMPLITUDES, report_trajectory
+from ..core.robot.prr import AMPLITUDES, report_trajectory
 
 NODE_NAME = 'trajectory_publisher'
 
@@ -40,7 +42,7 @@ class TrajectoryPublisher(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        joint_names = robot.read_parameters(robot.default_config_path())['joint_names']
+        joint_names = read_parameters(default_config_path())['joint_names']
         flexible = ParameterDescriptor(dynamic_typing=True)
         defaults = {'amplitudes': list(AMPLITUDES), 'rate': 1000.0, 'duration': 0.0,
                     'joint_names': list(joint_names), 'frame_id': '',
@@ -48,29 +50,29 @@ class TrajectoryPublisher(Node):
         for name, value in defaults.items():
             self.declare_parameter(name, value, flexible)
         values = {name: plain_value(self.get_parameter(name).value) for name in defaults}
-        self.amplitudes = robot.numbers('amplitudes', values['amplitudes'], 3).tolist()
-        self.rate = robot.at_least('rate', values['rate'], 0.0, strict=True)
-        self.duration = robot.at_least('duration', values['duration'], 0.0, strict=False)
+        self.amplitudes = numbers('amplitudes', values['amplitudes'], 3).tolist()
+        self.rate = at_least('rate', values['rate'], 0.0, strict=True)
+        self.duration = at_least('duration', values['duration'], 0.0, strict=False)
         names = values['joint_names']
         if (not isinstance(names, list) or len(names) != 3
                 or not all(isinstance(n, str) and n for n in names) or len(set(names)) != 3):
-            raise robot.ConfigError(f'joint_names must be 3 distinct non-empty strings, '
-                                    f'got {names!r}')
+            raise ConfigError(f'joint_names must be 3 distinct non-empty strings, '
+                              f'got {names!r}')
         self.joint_names = names
         self.frame_id = values['frame_id']
         if not isinstance(self.frame_id, str):
-            raise robot.ConfigError(f'frame_id must be a string, got {self.frame_id!r}')
+            raise ConfigError(f'frame_id must be a string, got {self.frame_id!r}')
         self.wait_for = values['wait_for_subscribers']
         if isinstance(self.wait_for, bool) or not isinstance(self.wait_for, int) \
                 or self.wait_for < 0:
-            raise robot.ConfigError(f'wait_for_subscribers must be an integer >= 0, '
-                                    f'got {self.wait_for!r}')
+            raise ConfigError(f'wait_for_subscribers must be an integer >= 0, '
+                              f'got {self.wait_for!r}')
         depth = values['qos_depth']
         if isinstance(depth, bool) or not isinstance(depth, int) or depth < 1:
-            raise robot.ConfigError(f'qos_depth must be an integer >= 1, got {depth!r}')
+            raise ConfigError(f'qos_depth must be an integer >= 1, got {depth!r}')
         if values['executor'] not in EXECUTORS:
-            raise robot.ConfigError(f'executor must be one of {", ".join(EXECUTORS)}, '
-                                    f'got {values["executor"]!r}')
+            raise ConfigError(f'executor must be one of {", ".join(EXECUTORS)}, '
+                              f'got {values["executor"]!r}')
         self.executor_name = values['executor']
         self.publisher = self.create_publisher(JointState, schema.JOINT_STATES,
                                                QoSProfile(depth=depth))
@@ -117,7 +119,7 @@ def main(args: Sequence[str] | None = None) -> int:
     """
     with shutdown.StopRequest() as stop:
         node = shutdown.start_node(NODE_NAME, NODE_NAME, args, TrajectoryPublisher,
-                                   (robot.ConfigError,))
+                                   (ConfigError,))
         if node is None:
             return EXIT_INVALID
         executor, executor_path = rclpy_adapter.make_executor(node, node.executor_name)

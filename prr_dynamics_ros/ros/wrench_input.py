@@ -24,7 +24,7 @@ from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
 
 from .. import schema
-from ..core.wrench import body_wrench, link_frames, wrench_effort
+from ..core.dynamics.wrench import body_wrench, link_frames, wrench_effort
 
 
 class WrenchInput:

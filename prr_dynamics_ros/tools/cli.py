@@ -12,8 +12,12 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
-from ..core.model import (ConfigError, default_config_path, load_robot, read_parameters,
-                          RobotModel)
+from ..core.errors import ConfigError
+from ..core.model import RobotModel
+from ..core.robot.chain import with_payload
+from ..core.robot.urdf import DEFAULT_GRAVITY
+from ..params.files import default_config_path, read_parameters
+from ..params.robot import load_robot, load_urdf, payload as checked_payload, PAYLOAD_PARAMETERS
 
 
 def add_robot_arguments(parser: argparse.ArgumentParser) -> None:
@@ -50,7 +54,6 @@ def _payload_options(args: argparse.Namespace) -> dict[str, object]:
              'payload.inertia': getattr(args, 'payload_inertia', None)}
     if all(value is None for value in given.values()):
         return {}
-    from ..core.robot_source import PAYLOAD_PARAMETERS
     return {name: PAYLOAD_PARAMETERS[name] if value is None else value
             for name, value in given.items()}
 
@@ -69,9 +72,6 @@ def robot_from_arguments(args: argparse.Namespace) -> RobotModel:
             return load_robot(args.config)
         parameters = read_parameters(args.config or default_config_path())
         return load_robot({**parameters, **payload})
-    from ..core.chain import with_payload
-    from ..core.robot_source import payload as checked_payload
-    from ..core.urdf import DEFAULT_GRAVITY, load_urdf
     robot = load_urdf(args.urdf, root_link=args.root_link, tip_link=args.tip_link,
                       gravity=DEFAULT_GRAVITY if args.gravity is None else args.gravity,
                       fixed_joints=args.fixed_joints)

@@ -27,9 +27,10 @@ import numpy as np
 
 from .cli import add_robot_arguments, robot_from_arguments, Staged, write_outputs
 from .effort_data import add_effort_bag_arguments, EffortData, load_effort
-from .process_bag import add_collision_arguments, collision_options
-from ..core.external import CollisionDetector
-from ..core.model import ConfigError, RobotModel
+from .bag_processing import add_collision_arguments, collision_options
+from ..core.effort.collision import CollisionDetector
+from ..core.errors import ConfigError
+from ..core.model import RobotModel
 from ..io.bags import BagError
 from ..schema import force_unit, published_terms, TERMS
 

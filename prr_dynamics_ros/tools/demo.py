@@ -47,9 +47,11 @@ from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
 from .. import schema
-from ..core.estimation import encoder_resolution, OFFLINE_METHODS, STAMP_JITTER, VELOCITY_NOISE
-from ..core.model import load_robot, RobotModel
-from ..core.trajectory import report_trajectory
+from ..core.estimation.settings import (encoder_resolution, OFFLINE_METHODS, STAMP_JITTER,
+                                        VELOCITY_NOISE)
+from ..params.robot import load_robot
+from ..core.model import RobotModel
+from ..core.robot.prr import report_trajectory
 from ..io import codecs
 from ..io.bag_writer import BagWriter
 
@@ -179,7 +181,7 @@ def run_noisy_demo(output_dir: Path, duration: float) -> tuple[dict[str, np.ndar
     """
     from matplotlib.figure import Figure
 
-    from .process_bag import process
+    from .bag_processing import process
 
     model = load_robot()
     stamps, q, qd, t, truth = noisy_recording(model, duration)

@@ -25,12 +25,13 @@ import numpy as np
 
 from .compare_effort import collision_events, plot
 from .effort_data import load_effort
-from .process_bag import process
-from ..core.estimation import encoder_resolution
-from ..core.external import CollisionDetector, ExternalTorqueStream, OFFLINE_COLLISION_DURATION
-from ..core.kinematics import wrench_torque
-from ..core.model import load_robot
-from ..core.trajectory import report_trajectory
+from .bag_processing import process
+from ..core.estimation.settings import encoder_resolution
+from ..core.effort.collision import CollisionDetector, OFFLINE_COLLISION_DURATION
+from ..core.effort.external import ExternalTorqueStream
+from ..core.dynamics.kinematics import wrench_torque
+from ..params.robot import load_robot
+from ..core.robot.prr import report_trajectory
 from ..io import codecs
 from ..io.bag_writer import BagWriter
 from ..schema import JOINT_STATE_TYPE, JOINT_STATES_BAG

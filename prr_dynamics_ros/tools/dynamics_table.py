@@ -8,8 +8,10 @@ from typing import Sequence, TextIO
 
 import numpy as np
 
-from ..core.model import ConfigError, RobotModel, load_robot
-from ..core.trajectory import AMPLITUDES, report_trajectory
+from ..core.errors import ConfigError
+from ..core.model import RobotModel
+from ..params.robot import load_robot
+from ..core.robot.prr import AMPLITUDES, report_trajectory
 from ..schema import force_unit, published_terms
 
 

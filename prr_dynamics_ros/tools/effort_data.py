@@ -18,10 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.estimation import encoder_resolution, estimate_derivatives
-from ..core.external import EFFORT_KINDS, measured_total_torque
+from ..core.estimation.settings import encoder_resolution
+from ..core.estimation.offline import estimate_derivatives
+from ..core.effort.external import EFFORT_KINDS, measured_total_torque
 from ..core.model import RobotModel
-from ..core.rnea import Dynamics
+from ..core.dynamics.kernels import Dynamics
 from ..io.bags import BagError, JointStateBag
 from ..schema import Drop, JOINT_STATES_BAG
 

@@ -3,7 +3,7 @@
 
 Each input bag gets ``DIR/<name>``, the bag the single-bag form
 ``process_bag INPUT DIR/<name>`` writes (byte for byte), computed by
-:func:`.process_bag.process` in a worker and staged as the single-bag form
+:func:`.bag_processing.process` in a worker and staged as the single-bag form
 stages it.  Options:
 
 * ``--csv``: also ``DIR/<name>.csv``, the single-bag form's ``--csv`` table;
@@ -49,12 +49,13 @@ from urllib.parse import quote
 
 import numpy as np
 
-from . import process_bag
+from . import bag_processing
 from .cli import (add_robot_arguments, raise_stop, report_stop, robot_from_arguments, Staged,
                   stop_signals, Terminated)
-from .process_bag import process
-from ..core.model import ConfigError, RobotModel
-from ..core.rnea import THREADS_ENV
+from .bag_processing import process
+from ..core.errors import ConfigError
+from ..core.model import RobotModel
+from ..core.dynamics.kernels import THREADS_ENV
 from ..io import bags
 from ..io.bags import BagError
 from ..io.parquet import ParquetSampleWriter
@@ -94,7 +95,7 @@ class Job:
     robot: tuple[tuple[str, object], ...]
     #: The SHA-256 of the robot's files (config, URDF), as (option, digest) pairs.
     robot_files: tuple[tuple[str, str], ...]
-    #: The keywords of :func:`.process_bag.process` of the processing options, as pairs.
+    #: The keywords of :func:`.bag_processing.process` of the processing options, as pairs.
     options: tuple[tuple[str, object], ...]
     #: What the marker must match for a later run to skip the bag: input and options.
     identity: dict
@@ -278,7 +279,7 @@ def _describe(error: BaseException) -> str:
 
 
 def _compute(job: Job, model: RobotModel, output: Path, csv_path: Path | None,
-             parquet_path: Path | None) -> process_bag.Summary:
+             parquet_path: Path | None) -> bag_processing.Summary:
     """Run ``process`` into the staged paths, the Parquet table fed as a sink."""
     types = [joint.type for joint in model.chain.joints]
     with (open(csv_path, 'w', encoding='utf-8', newline='') if csv_path
@@ -421,7 +422,7 @@ def warm_up(job: Job) -> RobotModel:
     """
     model = robot_model(job.robot, job.robot_files)
     options = dict(job.options)
-    derivatives = process_bag.derivative_estimator(model, *(options[key] for key in (
+    derivatives = bag_processing.derivative_estimator(model, *(options[key] for key in (
         'estimator', 'max_gap', 'position_resolution', 'velocity_noise')))
     stamps = np.arange(WARM_UP_SAMPLES, dtype=np.int64) * 1_000_000
     rest = np.zeros((WARM_UP_SAMPLES, model.dof))
@@ -548,7 +549,7 @@ def _parser() -> argparse.ArgumentParser:
                         help='redo every bag, even complete ones')
     parser.add_argument('--quiet', action='store_true',
                         help='no progress bar and no summary table (errors are still shown)')
-    process_bag.add_processing_arguments(parser)
+    bag_processing.add_processing_arguments(parser)
     add_robot_arguments(parser)
     return parser
 
@@ -699,7 +700,7 @@ def main_many(argv: Sequence[str] | None = None) -> int:
         try:
             robot = _robot_options(args)
             files = _robot_files(robot)
-            options = process_bag.processing_options(args, robot_model(robot, files).dof)
+            options = bag_processing.processing_options(args, robot_model(robot, files).dof)
             jobs = _jobs(args, robot, files, options)
             _run(args, jobs, results)
         except ConfigError as error:

@@ -28,9 +28,10 @@ import yaml
 
 from .cli import add_robot_arguments, robot_from_arguments, Staged, write_outputs
 from .effort_data import add_effort_bag_arguments, load_effort
-from ..core.identification import fit_friction_windows, FrictionFit, WINDOW
-from ..core.model import (ConfigError, default_config_path, NODE_NAME, read_parameters,
-                          RobotModel)
+from ..core.identification.friction import fit_friction_windows, FrictionFit, WINDOW
+from ..core.errors import ConfigError
+from ..params.files import default_config_path, NODE_NAME, read_parameters
+from ..core.model import RobotModel
 from ..io.bags import BagError
 from ..schema import force_unit
 

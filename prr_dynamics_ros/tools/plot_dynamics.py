@@ -24,7 +24,9 @@ from matplotlib.figure import Figure
 from .. import schema
 from ..io.bags import BagError, JointStateDecoder, check_topic, open_reader, read_chunks
 from .cli import add_robot_arguments, report_stop, robot_from_arguments, Staged, stop_signals
-from ..core.model import ConfigError, load_robot, RobotModel
+from ..core.errors import ConfigError
+from ..params.robot import load_robot
+from ..core.model import RobotModel
 from ..schema import force_unit, namespace_of, OUTPUT_NAMESPACE, output_topic
 
 PROG = 'plot_dynamics'

@@ -1,8 +1,8 @@
 """
 ``symbolic``: closed-form dynamics of the PRR arm, derived with sympy.
 
-The robot is the one :func:`.model.prr_chain` builds, in Siciliano's frames
-(frame i at the distal end of link i, ``model.R_1_0``, r_{0,1}^1 = [0, d1, 0],
+The robot is the one :func:`~prr_dynamics_ros.core.robot.prr.prr_chain` builds, in
+Siciliano's frames (frame i at the distal end of link i, ``prr.R_1_0``, r_{0,1}^1 = [0, d1, 0],
 R_i^{i-1} = Rz(q_i) and r_{i-1,i}^i = [a_i, 0, 0] for i = 2, 3, each centre of
 mass lc_i from the link's proximal joint), with the parameters as symbols.
 It is derived twice, independently:
@@ -38,10 +38,12 @@ import numpy as np
 import sympy as sp
 from sympy.simplify.fu import TR10i, TR8
 
-from ..core.model import (ConfigError, default_config_path, R_1_0, read_parameters,
-                          validate_parameters)
-from ..core.node_settings import node_only_parameters
-from ..core.robot_source import payload, PAYLOAD_PARAMETERS, URDF_PARAMETERS
+from ..core.errors import ConfigError
+from ..params.files import default_config_path, read_parameters
+from ..core.robot.prr import R_1_0
+from ..params.prr import validate_parameters
+from ..params.node import node_only_parameters
+from ..params.robot import payload, PAYLOAD_PARAMETERS, URDF_PARAMETERS
 from .cli import report_stop, Staged, stop_signals
 
 Q = sp.symbols('q1:4')
@@ -98,7 +100,7 @@ class Frame:
 
 
 def prr_frames() -> tuple[Frame, Frame, Frame]:
-    """Return the PRR arm of :func:`.model.prr_chain` with symbolic parameters."""
+    """Return the PRR arm of :func:`.prr.prr_chain` with symbolic parameters."""
     r_1_0 = sp.Matrix(np.rint(R_1_0).astype(int).tolist())
     if not np.array_equal(np.array(r_1_0, dtype=float), R_1_0):
         raise ValueError('model.R_1_0 must be a signed permutation matrix')

@@ -15,16 +15,21 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from dataclasses import dataclass
-from typing import Any, Collection, Mapping
+from typing import Any, Collection, Iterable, Mapping
 
 import numpy as np
 
-from . import urdf
-from .chain import Link, with_payload
-from .model import (ConfigError, default_config_path, inertia_tensor, number, numbers,
-                    prr_chain, read_parameters, ROBOT_PARAMETERS, RobotModel,
-                    validate_parameters)
+from ..core.errors import ConfigError, UrdfError
+from ..core.model import RobotModel
+from ..core.robot import urdf
+from ..core.robot.chain import Link, with_payload
+from .files import (default_config_path, flatten, package_file, PACKAGE, read_parameters,
+                    share_directory)
+from .node import node_only_parameters
+from .prr import chain_of, FRICTION_KINDS, friction_values, ROBOT_PARAMETERS, validate_parameters
+from .values import inertia_tensor, number, numbers
 
 #: The URDF parameters and their defaults ('' = off / default chain).
 URDF_PARAMETERS: dict[str, Any] = {
@@ -185,7 +190,7 @@ def from_parameters(values: Mapping[str, Any], ignored: Collection[str] = ()) ->
                 raise ConfigError(f'{name} applies to URDF robots only (set robot_description '
                                   f'or urdf_file); the PRR takes its geometry and gravity '
                                   f'from its own parameters')
-        return RobotSource(RobotModel(with_payload(prr_chain(validate_parameters(
+        return RobotSource(RobotModel(with_payload(chain_of(validate_parameters(
             values, ignored={*URDF_PARAMETERS, *PAYLOAD_PARAMETERS, *ignored})), load)),
             payload=load)
     _check_names(values, ignored)
@@ -200,12 +205,13 @@ def from_parameters(values: Mapping[str, Any], ignored: Collection[str] = ()) ->
             raise ConfigError(f'urdf_file must be a file path or package:// URI (URDF XML '
                               f'text goes in robot_description), got {_preview(value)}')
         try:
-            resolved = urdf.resolve_path(value)
-        except urdf.UrdfError as error:
+            resolved = resolve_path(value)
+        except UrdfError as error:
             raise ConfigError(f'urdf_file: {error}') from None
         location = value if resolved == value else f'{value} = {resolved}'
     try:
-        chain = urdf.urdf_chain(value, root_link=root or None, tip_link=tip or None,
+        chain = urdf.urdf_chain(value if source == 'robot_description' else resolved,
+                                root_link=root or None, tip_link=tip or None,
                                 gravity=gravity, fixed_joints=fixed)
     except ConfigError as error:
         raise ConfigError(f'{source}: {error}') from None
@@ -218,21 +224,94 @@ def _with_friction(chain: urdf.UrdfChain, values: Mapping[str, Any]) -> urdf.Urd
     """
     Override the URDF's ``<dynamics damping friction>`` with ``friction.viscous/coulomb``.
 
-    Each applies when given (one value per chain joint, e.g. from
+    Each of ``friction.viscous``, ``friction.coulomb`` and ``friction.offset``
+    applies when given (one value per chain joint, e.g. from
     ``identify_friction --output``); the PRR's default (what the node
-    declares when the parameter is not set) leaves the URDF's values.
+    declares when the parameter is not set) or ``[]`` leaves the URDF's values
+    (no offset: URDF has none).
     """
     defaults = read_parameters(default_config_path())
     joints = list(chain.chain.joints)
-    for kind, attribute in (('viscous', 'damping'), ('coulomb', 'friction')):
+    for kind, attribute in zip(FRICTION_KINDS, ('damping', 'friction', 'offset')):
         name = f'friction.{kind}'
         value = values.get(name)
         if value is None or (isinstance(value, (list, tuple))
-                             and list(value) == list(defaults[name])):
+                             and (not value or list(value) == list(defaults.get(name, [])))):
             continue
-        given = numbers(name, value, len(joints))
-        if not all(math.isfinite(v) and v >= 0 for v in given):
-            raise ConfigError(f'{name} must be >= 0 per joint, got {list(value)!r}')
+        given = friction_values(name, value, len(joints))
         joints = [dataclasses.replace(joint, **{attribute: float(v)})
                   for joint, v in zip(joints, given)]
     return dataclasses.replace(chain, chain=dataclasses.replace(chain.chain, joints=joints))
+
+
+def resolve_path(path: str) -> str:
+    """
+    Return the file a ``package://PACKAGE/PATH`` or ``file://PATH`` URI names.
+
+    ``package://`` resolves through the ament index (the package's share
+    directory, as ROS tools do); this package's own files follow
+    :func:`.files.package_file` (the source checkout's copy when run from one,
+    else the installed copy).  Other paths are returned unchanged.  Raises
+    :class:`UrdfError` for a package that cannot be found.
+    """
+    if path.startswith('file://'):
+        return path[len('file://'):]
+    if not path.startswith('package://'):
+        return path
+    package, _, relative = path[len('package://'):].partition('/')
+    if not package or not relative:
+        raise UrdfError(f'{path!r} is not a package URI of the form package://PACKAGE/PATH')
+    if package == PACKAGE:
+        try:
+            return os.fspath(package_file(relative))
+        except ConfigError as error:
+            raise UrdfError(f'cannot resolve {path!r}: {error}') from None
+    try:
+        return os.path.join(share_directory(package), relative)
+    except LookupError as error:
+        reason = (f'package {package!r} not found' if 'not installed' not in str(error)
+                  else error)
+        raise UrdfError(f'cannot resolve {path!r}: {reason}') from None
+
+
+def load_urdf(source: str | os.PathLike, root_link: str | None = None,
+              tip_link: str | None = None, gravity=urdf.DEFAULT_GRAVITY,
+              fixed_joints: Iterable[str] = ()) -> RobotModel:
+    """
+    Load a robot for inverse dynamics from a URDF string or file.
+
+    ``source`` is URDF XML text (a string starting with ``<``, e.g. the
+    ``robot_description`` parameter) or the path of a URDF file
+    (``package://`` and ``file://`` URIs resolved by :func:`resolve_path`).
+    ``root_link``/``tip_link`` choose the chain (default: the root of the
+    tree, and the end of its only branch of moving joints); ``gravity`` is in
+    the root link's frame (m/s²); ``fixed_joints`` names moving joints to lock
+    at position 0.  Raises :class:`UrdfError` naming the element at fault.
+    """
+    if isinstance(source, (str, os.PathLike)) and not (
+            isinstance(source, str) and source.lstrip('\ufeff \t\r\n').startswith('<')):
+        path = os.fspath(source)
+        if path.startswith(('package://', 'file://')):
+            source = resolve_path(path)
+    chain = urdf.urdf_chain(source, root_link, tip_link, gravity, fixed_joints)
+    return RobotModel(chain.chain, tip_link=chain.links[-1][0])
+
+
+def load_robot(config: str | os.PathLike | Mapping[str, Any] | None = None) -> RobotModel:
+    """
+    Load the robot of a params file, a parameter mapping, or the defaults.
+
+    ``config`` is a path to a ROS 2 params file, a mapping of (nested or
+    dotted) parameters, or ``None`` for the package's ``config/prr.yaml``.
+    It is the PRR, or the URDF robot that ``robot_description`` or
+    ``urdf_file`` names (:func:`from_parameters`).  The node's own settings
+    (:mod:`.node`) are accepted and ignored, so a params file written for the
+    node loads.  Raises :class:`ConfigError` for any invalid parameter.
+    """
+    if config is None:
+        config = default_config_path()
+    if isinstance(config, Mapping):
+        parameters = flatten(config)
+    else:
+        parameters = read_parameters(config)
+    return from_parameters(parameters, ignored=node_only_parameters()).model

@@ -64,8 +64,10 @@ class Joint:
 
     ``damping`` is the viscous friction coefficient (N·s/m or N·m·s/rad) and
     ``friction`` the Coulomb friction force or torque (N or N·m), as in URDF's
-    ``<dynamics>``; ``lower`` and ``upper`` are the position limits, reported
-    and not enforced.
+    ``<dynamics>``; ``offset`` a constant force or torque (N or N·m) added to
+    the friction term (a torque sensor's or a motor's offset, which URDF does
+    not have); the friction term is damping·q̇ + friction·sign(q̇) + offset.
+    ``lower`` and ``upper`` are the position limits, reported and not enforced.
     """
 
     name: str
@@ -76,6 +78,7 @@ class Joint:
     tip: Transform = field(default_factory=Transform)
     damping: float = 0.0
     friction: float = 0.0
+    offset: float = 0.0
     lower: float = -np.inf
     upper: float = np.inf
 

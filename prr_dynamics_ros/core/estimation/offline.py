@@ -21,7 +21,7 @@ quantised positions), so the offline default is a smoothing one:
 
 doc/estimation.md describes the methods, their noise and lag, and the
 accuracy measured against MuJoCo.  The live estimators are in
-:mod:`prr_dynamics_ros.core.live`.
+:mod:`.live`.
 """
 
 from __future__ import annotations
@@ -32,43 +32,11 @@ from typing import Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
-#: Offline methods of :class:`ChunkedDerivatives`; the first is the default.
-OFFLINE_METHODS = ('local_polynomial', 'finite_difference')
-#: Live estimators of :class:`.live.LivePipeline` (here so that the node settings can
-#: name the defaults without importing the model); the first is the recommended default.
-LIVE_METHODS = ('kalman', 'finite_difference')
-#: The recommended estimator (for the node's ``estimator`` parameter).
-DEFAULT_ESTIMATOR = LIVE_METHODS[0]
-#: Default spectral density of the Kalman model's white snap (d⁴q/dt⁴) [rad²/s⁷ or m²/s⁷].
-SNAP_NOISE = 1e4
-#: Default standard deviation of the header stamps about the true sample times [s].
-STAMP_JITTER = 50e-6
-#: Default encoder resolution of a revolute joint: 17 bits per revolution [rad].
-REVOLUTE_RESOLUTION = 2.0 * math.pi / 2 ** 17
-#: Default encoder resolution of a prismatic joint [m].
-PRISMATIC_RESOLUTION = 1e-6
-#: Default standard deviation of measured velocities [rad/s or m/s].
-VELOCITY_NOISE = 0.01
+from .settings import MAX_GAP, OFFLINE_METHODS, per_joint, REVOLUTE_RESOLUTION, VELOCITY_NOISE
+
 #: Default half width of the local polynomial window [s] and its degree.
 HALF_WINDOW = 0.08
 DEGREE = 5
-#: Default gap [s] after which estimation restarts.
-MAX_GAP = 0.5
-
-
-def encoder_resolution(joint_types: Sequence[str]) -> list[float]:
-    """Return the default position resolution per joint: ``revolute`` rad, ``prismatic`` m."""
-    return [PRISMATIC_RESOLUTION if kind == 'prismatic' else REVOLUTE_RESOLUTION
-            for kind in joint_types]
-
-
-def per_joint(name: str, value: float | Sequence[float], dof: int) -> np.ndarray:
-    """Return ``value`` (one number or one per joint) as ``dof`` positive finite floats."""
-    array = np.broadcast_to(np.asarray(value, dtype=float), (dof,)) if np.ndim(value) == 0 \
-        else np.asarray(value, dtype=float)
-    if array.shape != (dof,) or not (np.all(np.isfinite(array)) and np.all(array > 0)):
-        raise ValueError(f'{name} must be one positive number or {dof}, got {value!r}')
-    return np.array(array)
 
 
 def central_difference(t: ArrayLike, x: ArrayLike) -> np.ndarray:

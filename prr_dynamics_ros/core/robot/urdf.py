@@ -1,10 +1,11 @@
 """
 Serial chains from URDF: the robot of a ``robot_description`` or a ``.urdf`` file.
 
-:func:`load_urdf` reads a URDF (an XML string or a file path), takes the chain
-of moving joints between ``root_link`` and ``tip_link`` and returns a
-:class:`~.model.RobotModel` whose joints are the URDF's moving joints, in
-order from the root.  Conventions:
+:func:`urdf_chain` reads a URDF (an XML string or a file path), takes the chain
+of moving joints between ``root_link`` and ``tip_link`` and returns the
+:class:`~.chain.SerialChain` whose joints are the URDF's moving joints, in
+order from the root (:func:`prr_dynamics_ros.load_urdf` makes a
+:class:`~prr_dynamics_ros.core.model.RobotModel` of it).  Conventions:
 
 * Joint types ``revolute``, ``continuous`` and ``prismatic`` are chain
   joints; ``fixed`` joints are merged away.  A joint's ``<origin>`` (xyz, and
@@ -33,7 +34,7 @@ order from the root.  Conventions:
 * ``<limit lower upper>`` and ``<dynamics damping friction>`` become the
   chain joint's limits (reported, not enforced) and friction coefficients.
 
-Every problem raises :class:`UrdfError` (a :class:`~.model.ConfigError`)
+Every problem raises :class:`~prr_dynamics_ros.core.errors.UrdfError` (a ConfigError)
 with a message naming the element at fault.  The XML is parsed with
 :mod:`xml.etree.ElementTree`; documents with a DOCTYPE or entity declarations
 are refused, so entity expansion cannot be abused.
@@ -52,7 +53,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .chain import combine_inertials, Joint, SerialChain, Transform
-from .model import ConfigError, package_file, PACKAGE, RobotModel
+from ..errors import UrdfError
 
 #: Gravity used when none is given: −9.81 m/s² along the root frame's z axis.
 DEFAULT_GRAVITY = (0.0, 0.0, -9.81)
@@ -61,10 +62,6 @@ UNSUPPORTED_TYPES = ('floating', 'planar')
 XACRO_NAMESPACE = 'http://www.ros.org/wiki/xacro'
 #: Angles this close to a multiple of π/2 (rad) are rounded to it in rpy.
 SNAP = 1e-9
-
-
-class UrdfError(ConfigError):
-    """A URDF cannot be read, or does not describe a usable serial chain."""
 
 
 @dataclass(frozen=True)
@@ -130,28 +127,21 @@ def _cos_sin(angle: float) -> tuple[float, float]:
     return math.cos(angle), math.sin(angle)
 
 
-def load_urdf(source: str | os.PathLike, root_link: str | None = None,
-              tip_link: str | None = None, gravity: ArrayLike = DEFAULT_GRAVITY,
-              fixed_joints: Iterable[str] = ()) -> RobotModel:
-    """
-    Load a robot for inverse dynamics from a URDF string or file.
-
-    ``source`` is URDF XML text (a string starting with ``<``, e.g. the
-    ``robot_description`` parameter) or the path of a URDF file
-    (``package://`` and ``file://`` URIs resolved by :func:`resolve_path`).
-    ``root_link``/``tip_link`` choose the chain (default: the root of the
-    tree, and the end of its only branch of moving joints); ``gravity`` is in
-    the root link's frame (m/s²); ``fixed_joints`` names moving joints to lock
-    at position 0.  Raises :class:`UrdfError` naming the element at fault.
-    """
-    chain = urdf_chain(source, root_link, tip_link, gravity, fixed_joints)
-    return RobotModel(chain.chain, tip_link=chain.links[-1][0])
-
-
 def urdf_chain(source: str | os.PathLike, root_link: str | None = None,
                tip_link: str | None = None, gravity: ArrayLike = DEFAULT_GRAVITY,
                fixed_joints: Iterable[str] = ()) -> UrdfChain:
-    """Parse a URDF into a :class:`UrdfChain` (arguments as :func:`load_urdf`)."""
+    """
+    Parse a URDF into a :class:`UrdfChain`.
+
+    ``source`` is URDF XML text (a string starting with ``<``, e.g. the
+    ``robot_description`` parameter) or the path of a URDF file (``file://``
+    URIs too; ``package://`` URIs are resolved through the ament index by
+    :func:`prr_dynamics_ros.load_urdf`).  ``root_link``/``tip_link`` choose the
+    chain (default: the root of the tree, and the end of its only branch of
+    moving joints); ``gravity`` is in the root link's frame (m/s²);
+    ``fixed_joints`` names moving joints to lock at position 0.  Raises
+    :class:`UrdfError` naming the element at fault.
+    """
     document, origin = _read(source)
     gravity_vector = _gravity(gravity)
     robot = _parse_xml(document, origin)
@@ -174,36 +164,6 @@ def describe(chain: SerialChain) -> str:
 # --- reading -----------------------------------------------------------------------------
 
 
-def resolve_path(path: str) -> str:
-    """
-    Return the file a ``package://PACKAGE/PATH`` or ``file://PATH`` URI names.
-
-    ``package://`` resolves through the ament index (the package's share
-    directory, as ROS tools do); this package's own files follow
-    :func:`model.package_file` (the source checkout's copy when run from one,
-    else the installed copy).  Other paths are returned unchanged.  Raises
-    :class:`UrdfError` for a package that cannot be found.
-    """
-    if path.startswith('file://'):
-        return path[len('file://'):]
-    if not path.startswith('package://'):
-        return path
-    package, _, relative = path[len('package://'):].partition('/')
-    if not package or not relative:
-        raise UrdfError(f'{path!r} is not a package URI of the form package://PACKAGE/PATH')
-    if package == PACKAGE:
-        try:
-            return os.fspath(package_file(relative))
-        except ConfigError as error:
-            raise UrdfError(f'cannot resolve {path!r}: {error}') from None
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        return os.path.join(get_package_share_directory(package), relative)
-    except (ImportError, LookupError, OSError, ValueError) as error:
-        reason = f'package {package!r} not found' if isinstance(error, LookupError) else error
-        raise UrdfError(f'cannot resolve {path!r}: {reason}') from None
-
-
 def _read(source: str | os.PathLike) -> tuple[str, str]:
     """Return the XML text and a description of where it came from."""
     if isinstance(source, str):
@@ -216,7 +176,11 @@ def _read(source: str | os.PathLike) -> tuple[str, str]:
     path = os.fspath(source)
     if not path.strip():
         raise UrdfError('URDF source is empty (give XML text or a file path)')
-    path = resolve_path(path)
+    if path.startswith('file://'):
+        path = path[len('file://'):]
+    elif path.startswith('package://'):
+        raise UrdfError(f'{path!r}: package:// URIs are resolved through the ament index, '
+                        f'by prr_dynamics_ros.load_urdf or the urdf_file parameter')
     try:
         data = Path(path).read_bytes()
     except OSError as error:

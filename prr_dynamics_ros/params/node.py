@@ -13,9 +13,10 @@ from __future__ import annotations
 
 from typing import Any
 
-from .estimation import DEFAULT_ESTIMATOR, SNAP_NOISE, STAMP_JITTER, VELOCITY_NOISE
-from .external import (COLLISION_DURATION, COLLISION_FILTER, COLLISION_HOLD, DEFAULT_METHOD,
-                       OBSERVER_GAIN, WRENCH_DAMPING)
+from ..core.effort.collision import COLLISION_DURATION, COLLISION_FILTER, COLLISION_HOLD
+from ..core.effort.external import DEFAULT_METHOD, WRENCH_DAMPING
+from ..core.effort.observer import OBSERVER_GAIN
+from ..core.estimation.settings import DEFAULT_ESTIMATOR, SNAP_NOISE, STAMP_JITTER, VELOCITY_NOISE
 from ..schema import INPUT_QOS_DEPTH, OUTPUT_QOS_DEPTH
 
 #: Node settings and their defaults (the robot parameters come from the config).

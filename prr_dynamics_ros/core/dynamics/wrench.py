@@ -17,10 +17,10 @@ from typing import Mapping
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .chain import SerialChain, Transform
+from ..robot.chain import SerialChain, Transform
+from ..robot.prr import LINKS
+from ..robot.urdf import UrdfChain
 from .kinematics import wrench_torque
-from .model import LINKS
-from .urdf import UrdfChain
 
 #: A link frame: (body index 0..n, 0 = the fixed base; pose of the link frame in the body).
 Frame = tuple[int, Transform]

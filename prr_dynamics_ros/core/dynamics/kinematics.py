@@ -27,7 +27,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 from typing import Callable
 
-from .chain import SerialChain
+from ..codegen import tracing
+from ..robot.chain import SerialChain
+from .spatial import apply, apply_t, cross, dot, IDENTITY, joint_geometry, plus, ZERO
 
 
 def _axis_angle(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
@@ -140,26 +142,23 @@ def tip_jacobian_kernel(chain: SerialChain) -> Callable[..., tuple]:
     sample (the live contact wrench) costs tens of µs instead of hundreds in
     the batch code.  It returns the 6n entries row-major (rows [linear;
     angular], m/s and rad/s per unit joint velocity).  Recursion from the tip
-    to the base in the frames of :func:`.rnea._joint_geometry`: r_{i−1} =
+    to the base in the frames of :func:`.spatial.joint_geometry`: r_{i−1} =
     p_i + R_i r_i, O_i → O_n, and R_n^{i−1} = R_i R_n^i.
     """
-    from . import tracing
-    from .rnea import _apply, _apply_t, _cross, _dot, _joint_geometry, _plus, IDENTITY, ZERO
-
     trace = tracing.Trace()
     n = chain.dof
     q = trace.inputs('q', n)
     columns = [None] * n
     r, to_tip = ZERO, IDENTITY  # O_i → O_n in frame i; R_n^i
     for i in reversed(range(n)):
-        rot, z, offset, p = _joint_geometry(chain.joints[i], q[i])
+        rot, z, offset, p = joint_geometry(chain.joints[i], q[i])
         if chain.joints[i].type == 'revolute':
-            linear, angular = _cross(z, _plus(offset, r)), z
+            linear, angular = cross(z, plus(offset, r)), z
         else:
             linear, angular = z, ZERO
-        columns[i] = (*_apply_t(to_tip, linear), *_apply_t(to_tip, angular))
-        r, to_tip = _plus(p, _apply(rot, r)), tuple(
-            tuple(_dot(rot[a], tuple(to_tip[k][b] for k in range(3))) for b in range(3))
+        columns[i] = (*apply_t(to_tip, linear), *apply_t(to_tip, angular))
+        r, to_tip = plus(p, apply(rot, r)), tuple(
+            tuple(dot(rot[a], tuple(to_tip[k][b] for k in range(3))) for b in range(3))
             for a in range(3))
     outputs = [columns[i][row] for row in range(6) for i in range(n)]
     return tracing.compile_function(trace, q, outputs, batch=False)

@@ -186,8 +186,9 @@ def float_sign(x: float) -> float:
     return 1.0 if x > 0.0 else -1.0 if x < 0.0 else x
 
 
-_FORMATS = {'+': '{0} + {1}', '-': '{0} - {1}', '*': '{0} * {1}',
-            'neg': '-{0}', 'sin': 'sin({0})', 'cos': 'cos({0})', 'sign': 'sign({0})'}
+#: The source text of each traced operation, as Python and C write it.
+FORMATS = {'+': '{0} + {1}', '-': '{0} - {1}', '*': '{0} * {1}',
+           'neg': '-{0}', 'sin': 'sin({0})', 'cos': 'cos({0})', 'sign': 'sign({0})'}
 
 
 def operand(value: Scalar) -> str:
@@ -216,7 +217,7 @@ def live_lines(trace: Trace, outputs: Sequence[Scalar]) -> list[tuple[str, str, 
 
 def straight_line(kept: Sequence[tuple[str, str, tuple]], indent: str) -> list[str]:
     """Return one scalar assignment per operation, ``t7 = t3 * q1``; functions by name."""
-    return [f'{indent}{name} = ' + _FORMATS[op].format(*map(operand, args))
+    return [f'{indent}{name} = ' + FORMATS[op].format(*map(operand, args))
             for name, op, args in kept]
 
 
