@@ -38,8 +38,8 @@ class Term:
 
 
 def has_friction(model: object) -> bool:
-    """Whether any joint of ``model`` (a RobotModel) has viscous or Coulomb friction."""
-    return any(joint.damping or joint.friction for joint in model.chain.joints)
+    """Whether any joint of ``model`` (a RobotModel) has viscous, Coulomb or offset friction."""
+    return any(joint.damping or joint.friction or joint.offset for joint in model.chain.joints)
 
 
 #: Per-joint output terms, in publishing order.  τ = inertia + coriolis + gravity + friction.
@@ -51,7 +51,8 @@ TERMS: tuple[Term, ...] = (
          'C(q, q̇)·q̇, the centrifugal and Coriolis term'),
     Term('gravity', 'gravity G(q)', 'G(q), the gravity term'),
     Term('friction', 'friction',
-         'viscous and Coulomb friction; published when the model has friction', has_friction),
+         'viscous, Coulomb and offset friction; published when the model has friction',
+         has_friction),
 )
 TERM_NAMES: tuple[str, ...] = tuple(term.name for term in TERMS)
 

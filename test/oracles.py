@@ -30,7 +30,8 @@ def config_of(p: dict) -> dict:
                 'inertia': [iso, 0.0, 0.0, iso, 0.0, iso]}
     return {'joint_names': ['joint1', 'joint2', 'joint3'], 'gravity': [-p['g'], 0.0, 0.0],
             'link1': link(1, 1.0), 'link2': link(2, p['a2']), 'link3': link(3, p['a3']),
-            'friction': {'viscous': [0.0] * 3, 'coulomb': [0.0] * 3}}
+            'friction': {kind: list(p.get(kind, [0.0] * 3))
+                         for kind in ('viscous', 'coulomb', 'offset')}}
 
 
 @lru_cache(maxsize=None)

@@ -1,15 +1,17 @@
 """
 The compiled kernels equal the Python/numpy ones and pass the same oracles.
 
-The suite runs the Python/numpy kernels by default (conftest sets
-``PRR_DYNAMICS_COMPILE=0``); these tests run the compiled ones, through the
-session's kernel cache, so that each robot compiles once per run.
+These tests run both, through the session's kernel cache, so that each robot
+structure compiles once per run; the cache's rules (whose files it loads, its
+size, its temporary files, the compiler's time limit) are tested on caches of
+their own.
 """
 
 import math
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -21,8 +23,9 @@ from oracles import config_of, DEFAULTS, pinocchio_prr, random_parameters, rando
 from test_urdf import check_against_pinocchio
 from urdf_oracle import PANDA, PANDA_FINGERS, pinocchio_model
 from prr_dynamics_ros import load_robot
-from prr_dynamics_ros.core.codegen import compiled
-from prr_dynamics_ros.core.dynamics.kernels import CHUNK, InverseDynamics, THREADS_ENV
+from prr_dynamics_ros.core.codegen import cache, compiled
+from prr_dynamics_ros.core.dynamics.kernels import (CHUNK, dynamics_parameters, InverseDynamics,
+                                                    THREADS_ENV)
 from prr_dynamics_ros.params.robot import load_urdf
 
 
@@ -75,10 +78,12 @@ def test_compiled_equals_the_numpy_kernels(robot):
 def test_the_batch_kernel_refuses_arrays_it_cannot_read():
     # The library reads raw memory: anything but C-ordered float64 of matching shapes
     # is refused before the call (InverseDynamics converts before it calls).
-    kernels = InverseDynamics(load_robot().chain, compiled=True)._kernels.compiled
+    dynamics = InverseDynamics(load_robot().chain, compiled=True)
+    kernel = dynamics.kernels.kernel('dynamics')
+    prepared = kernel.prepare(dynamics_parameters(dynamics.chain))
     q = np.zeros((4, 3))
     out = np.zeros((4, 24))
-    kernels.batch(q, q, q, out)
+    kernel.batch([q, q, q], prepared, out)
     for args, error in (((np.asfortranarray(np.zeros((4, 3))), q, q, out), TypeError),
                         ((q, q, q.astype(np.float32), out), TypeError),
                         ((q, q, q, out[:, ::2]), TypeError),
@@ -86,7 +91,9 @@ def test_the_batch_kernel_refuses_arrays_it_cannot_read():
                         ((q, q, q, out[:3]), ValueError),
                         ((q, q, q, np.zeros((4, 23))), ValueError)):
         with pytest.raises(error, match='batch takes'):
-            kernels.batch(*args)
+            kernel.batch(args[:3], prepared, args[3])
+    with pytest.raises(ValueError, match='takes 42 parameters'):
+        kernel.prepare(np.zeros(41))
 
 
 def test_empty_batch():
@@ -98,7 +105,7 @@ def test_empty_batch():
 @pytest.mark.parametrize('params', test_oracles.CASES)
 def test_prr_oracles_on_the_compiled_path(params, monkeypatch):
     monkeypatch.setenv(compiled.COMPILE_ENV, '1')
-    assert load_robot(config_of(params))._dynamics.compiled
+    assert load_robot(config_of(params)).compiled
     test_oracles.test_matches_lagrangian(params)
     test_oracles.test_matches_pinocchio(params)
 
@@ -115,7 +122,7 @@ def test_panda_against_pinocchio_on_both_paths(monkeypatch):
     for setting in ('0', '1'):
         monkeypatch.setenv(compiled.COMPILE_ENV, setting)
         model = panda()
-        assert model._dynamics.compiled == (setting == '1')
+        assert model.compiled == (setting == '1')
         check_against_pinocchio(model, pmodel, seed=4)
 
 
@@ -134,15 +141,15 @@ def test_prr_single_samples_against_pinocchio_on_the_compiled_path():
 
 def test_fallback_when_asked_or_the_compiler_missing(monkeypatch, caplog):
     monkeypatch.setenv(compiled.COMPILE_ENV, '0')
-    assert not load_robot()._dynamics.compiled
+    assert not load_robot().compiled
     monkeypatch.setenv(compiled.COMPILE_ENV, '1')
-    assert load_robot()._dynamics.compiled
+    assert load_robot().compiled
     # No compiler: the fallback, with one INFO line saying so, and the Python Kalman loop.
     monkeypatch.setenv(compiled.CC_ENV, 'no-such-cc --version')
-    monkeypatch.setattr(compiled, '_fallback_reported', False)
+    monkeypatch.setattr(compiled, '_reported', set())
     with caplog.at_level('INFO', logger=compiled.__name__):
-        assert not load_robot()._dynamics.compiled
-        assert not load_robot()._dynamics.compiled
+        assert not load_robot().compiled
+        assert not load_robot().compiled
     lines = [r for r in caplog.records if r.name == compiled.__name__]
     assert len(lines) == 1 and lines[0].levelname == 'INFO'
     assert "no C compiler: 'no-such-cc' not found" in lines[0].getMessage()
@@ -154,13 +161,13 @@ def test_fallback_when_asked_or_the_compiler_missing(monkeypatch, caplog):
 def test_a_failing_compiler_falls_back_with_its_message(monkeypatch, tmp_path, caplog):
     # A compiler that runs and fails (here: cc given an option it rejects): a warning
     # that quotes it, the numpy kernels, no library and no temporary file left.
-    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
+    monkeypatch.setenv(cache.CACHE_ENV, str(tmp_path))
     monkeypatch.setenv(compiled.COMPILE_ENV, '1')
     monkeypatch.setenv(compiled.CC_ENV, 'cc --no-such-option')
     with caplog.at_level('WARNING', logger=compiled.__name__):
-        assert not load_robot(config_of(random_parameters(32)))._dynamics.compiled
+        assert not load_robot(config_of(random_parameters(32))).compiled
     [line] = [r for r in caplog.records if r.name == compiled.__name__]
-    assert 'compiling the dynamics kernels failed (cc exited with 1' in line.getMessage()
+    assert 'compiled dynamics kernels unavailable (cc exited with 1' in line.getMessage()
     assert 'no-such-option' in line.getMessage()
     assert list(tmp_path.iterdir()) == []
     with pytest.raises(RuntimeError, match='no-such-option'):
@@ -174,14 +181,17 @@ import prr_dynamics_ros
 assert 'prr_dynamics_ros.core.codegen.compiled' not in sys.modules, 'importing compiled'
 from prr_dynamics_ros.core.codegen import compiled
 model = prr_dynamics_ros.load_robot({config!r})
-kernels = model._dynamics._kernels.compiled
+library = model.kernels.library()
 model.inverse_dynamics(*[[[0.1, 0.2, 0.3]] * 2] * 3)
-print(kernels.compiled, kernels.path)
+print(library.built, library.path)
 '''
 
 
+CACHE_ENV = cache.CACHE_ENV
+
+
 def start_child(cache: Path, config: dict) -> subprocess.Popen:
-    env = dict(os.environ, **{compiled.CACHE_ENV: str(cache), compiled.COMPILE_ENV: '1'})
+    env = dict(os.environ, **{CACHE_ENV: str(cache), compiled.COMPILE_ENV: '1'})
     return subprocess.Popen([sys.executable, '-c', CHILD.format(repo=str(REPO), config=config)],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
@@ -207,31 +217,177 @@ def test_two_processes_at_once_then_a_third_loads_from_the_cache(tmp_path):
     assert finish(start_child(tmp_path, config)) == (False, library)
 
 
-def test_the_cache_key_covers_the_source_and_the_compiler(monkeypatch, tmp_path):
-    # One library per source and compiler: the same pair loads what was built, another
-    # source or another compiler command line builds its own.
-    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
-    monkeypatch.setenv(compiled.CC_ENV, 'cc')
-    source = 'double twice(double x) { return 2.0 * x; }\n'
-    path, built = compiled.build(source, 'twice')
-    assert built and compiled.build(source, 'twice') == (path, False)
-    other, built = compiled.build(source.replace('2.0', '3.0'), 'twice')
-    assert built and other != path
+def test_one_library_per_structure_whatever_the_parameters(monkeypatch, tmp_path):
+    # The library hashes the structure (joint types, axes, transforms), the compiler and
+    # the generators, never the parameters: masses, payload, friction and gravity reuse it.
+    monkeypatch.setenv(cache.CACHE_ENV, str(tmp_path))
+    monkeypatch.setenv(compiled.COMPILE_ENV, '1')
+    base = random_parameters(33)
+    first = load_robot(config_of(base))
+    assert first.compiled and first.kernels.library().built
+    heavier = dict(base, m1=base['m1'] * 2, I3=base['I3'] + 1.0, g=base['g'] + 1.0,
+                   viscous=[0.1, 0.2, 0.3], coulomb=[1.0, 0.0, 0.5])
+    for params in (heavier, dict(base, m2=7.0)):
+        model = load_robot(config_of(params))
+        assert model.compiled and model.kernels.library().path == first.kernels.library().path
+    libraries = sorted(tmp_path.glob('*.so'))
+    assert len(libraries) == 1
+    # Another structure (a link length is a fixed transform) and another compiler
+    # command line each build their own library.
+    assert load_robot(config_of(dict(base, a2=base['a2'] + 0.1))).kernels.library().built
     monkeypatch.setenv(compiled.CC_ENV, 'cc -g0')
-    third, built = compiled.build(source, 'twice')
-    assert built and third not in (path, other)
-    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
-        p.name for p in (path, other, third))
+    assert load_robot(config_of(base)).kernels.library().built
+    assert len(sorted(tmp_path.glob('*.so'))) == 3
 
 
 def test_cache_directory(monkeypatch, tmp_path):
-    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path / 'kernels'))
-    assert compiled.cache_directory() == tmp_path / 'kernels'
-    monkeypatch.delenv(compiled.CACHE_ENV)
+    monkeypatch.setenv(cache.CACHE_ENV, str(tmp_path / 'kernels'))
+    assert cache.cache_directory() == tmp_path / 'kernels'
+    monkeypatch.delenv(cache.CACHE_ENV)
     monkeypatch.setenv('XDG_CACHE_HOME', str(tmp_path))
-    assert compiled.cache_directory() == tmp_path / 'prr_dynamics_ros'
+    assert cache.cache_directory() == tmp_path / 'prr_dynamics_ros'
     monkeypatch.delenv('XDG_CACHE_HOME')
-    assert compiled.cache_directory() == Path.home() / '.cache' / 'prr_dynamics_ros'
+    assert cache.cache_directory() == Path.home() / '.cache' / 'prr_dynamics_ros'
+
+
+TWICE = 'double twice(double x) { return 2.0 * x; }\n'
+FLAGS = ('-O1', *compiled.FLAGS)
+
+
+def _build(key: str, source: str = TWICE, compiler: tuple = ('cc',)) -> tuple[Path, bool]:
+    return cache.library('test', key, source, compiler, FLAGS)
+
+
+def test_a_cache_directory_others_can_write_is_refused(monkeypatch, tmp_path, caplog):
+    # Machine code is loaded only from a directory of this user's, closed to others:
+    # a group- or world-writable one (a shared PRR_DYNAMICS_CACHE_DIR) is refused with
+    # one warning, and the numpy kernels run.
+    shared = tmp_path / 'shared'
+    shared.mkdir()
+    shared.chmod(0o777)
+    monkeypatch.setenv(cache.CACHE_ENV, str(shared))
+    monkeypatch.setenv(compiled.COMPILE_ENV, '1')
+    monkeypatch.setattr(compiled, '_reported', set())
+    with pytest.raises(compiled.UntrustedCacheError, match='writable by group or others'):
+        _build('a')
+    with caplog.at_level('WARNING', logger=compiled.__name__):
+        model = load_robot(config_of(random_parameters(34)))
+        assert not model.compiled
+    [line] = [r for r in caplog.records if r.name == compiled.__name__]
+    assert 'writable by group or others' in line.getMessage() and str(shared) in line.getMessage()
+    assert list(shared.iterdir()) == []
+    with pytest.raises(RuntimeError, match='writable by group or others'):
+        InverseDynamics(model.chain, compiled=True)
+    if os.geteuid() == 0:  # root can make a directory another user's
+        shared.chmod(0o700)
+        os.chown(shared, 12345, -1)
+        with pytest.raises(compiled.UntrustedCacheError, match='owned by user 12345'):
+            _build('a')
+
+
+def test_a_planted_library_is_refused(monkeypatch, tmp_path):
+    # A file in the cache that another user could have written (group- or world-writable,
+    # another owner, a symbolic link) is never loaded.
+    monkeypatch.setenv(cache.CACHE_ENV, str(tmp_path / 'cache'))
+    path, built = _build('b')
+    assert built and _build('b') == (path, False)
+    path.chmod(0o766)
+    with pytest.raises(compiled.UntrustedCacheError, match='writable by group or others'):
+        _build('b')
+    path.unlink()
+    path.symlink_to(tmp_path)
+    with pytest.raises(compiled.UntrustedCacheError, match='not a regular file'):
+        _build('b')
+    if os.geteuid() == 0:
+        path.unlink()
+        path, _ = _build('b')
+        os.chown(path, 12345, -1)
+        with pytest.raises(compiled.UntrustedCacheError, match='owned by user 12345'):
+            _build('b')
+
+
+def test_stale_temporary_files_are_swept(monkeypatch, tmp_path):
+    # A build killed midway leaves its temporary file and directory; the next build
+    # removes those older than the staleness limit, and leaves a build under way alone.
+    directory = tmp_path / 'cache'
+    monkeypatch.setenv(cache.CACHE_ENV, str(directory))
+    _build('c')
+    old = time.time() - 2 * cache.STALE_AFTER - 2 * cache.DEFAULT_TIMEOUT
+    stale = [directory / '.kernels_x.abc.tmp', directory / '.build.killed']
+    fresh = [directory / '.kernels_y.def.tmp', directory / '.build.running']
+    for path in (*stale, *fresh):
+        path.mkdir() if path.name.startswith('.build.') else path.write_bytes(b'x')
+    for path in stale:
+        os.utime(path, (old, old))
+    _build('d')
+    assert all(not p.exists() for p in stale) and all(p.exists() for p in fresh)
+
+
+def test_the_cache_keeps_within_its_size_limit(monkeypatch, tmp_path):
+    # Past the limit the least recently used libraries go; loading one marks it used.
+    directory = tmp_path / 'cache'
+    monkeypatch.setenv(cache.CACHE_ENV, str(directory))
+    first, _ = _build('e')
+    size = first.stat().st_size
+    monkeypatch.setenv(cache.SIZE_ENV, str(2.5 * size / 2 ** 20))
+    second, _ = _build('f', TWICE.replace('2.0', '3.0'))
+    past = time.time() - 100
+    os.utime(first, (past - 10, past - 10))
+    os.utime(second, (past, past))
+    assert _build('e') == (first, False)  # used now: the newest
+    third, _ = _build('g', TWICE.replace('2.0', '4.0'))
+    assert sorted(directory.glob('*.so')) == sorted([first, third])
+
+
+def test_the_compiler_has_a_time_limit(monkeypatch, tmp_path, caplog):
+    # A compiler that hangs is stopped after PRR_DYNAMICS_COMPILE_TIMEOUT seconds: one
+    # warning, the numpy kernels, and nothing left in the cache.
+    directory = tmp_path / 'cache'
+    monkeypatch.setenv(cache.CACHE_ENV, str(directory))
+    monkeypatch.setenv(compiled.COMPILE_ENV, '1')
+    monkeypatch.setenv(cache.TIMEOUT_ENV, '0.5')
+    hanging = (sys.executable, '-c', 'import time; time.sleep(60)')
+    monkeypatch.setenv(compiled.CC_ENV, ' '.join(f"'{part}'" for part in hanging))
+    monkeypatch.setattr(compiled, '_reported', set())
+    with pytest.raises(compiled.CompileError, match='did not finish within 0.5 s'):
+        _build('h', compiler=hanging)
+    with caplog.at_level('WARNING', logger=compiled.__name__):
+        assert not load_robot(config_of(random_parameters(35))).compiled
+    [line] = [r for r in caplog.records if r.name == compiled.__name__]
+    assert 'did not finish within 0.5 s' in line.getMessage()
+    assert list(directory.iterdir()) == []
+
+
+LONG_CHAIN_IN_A_SMALL_STACK = '''
+import sys, threading
+sys.path.insert(0, {repo!r})
+import numpy as np
+from prr_dynamics_ros.core.dynamics.kernels import InverseDynamics
+from prr_dynamics_ros.core.robot.chain import Joint, Link, SerialChain, Transform
+n = 14
+joints = [Joint(f'j{{i}}', 'revolute', [0.0, 0.3 * (i % 2), 1.0],
+                Link(1.0 + i, [0.1, 0.0, 0.05], np.eye(3) * 0.1),
+                origin=Transform(np.eye(3), [0.0, 0.1, 0.2])) for i in range(n)]
+chain = SerialChain(joints, [0.0, 0.0, -9.81])
+fast, slow = InverseDynamics(chain, compiled=True), InverseDynamics(chain, compiled=False)
+q, qd, qdd = (np.random.default_rng(k).uniform(-2, 2, (40, n)) for k in range(3))
+threading.stack_size(64 * 1024)
+done = []
+thread = threading.Thread(target=lambda: done.append(fast(q, qd, qdd)))
+thread.start()
+thread.join()
+assert np.allclose(done[0].torque, slow(q, qd, qdd).torque, rtol=1e-10, atol=1e-9)
+print('ok')
+'''
+
+
+def test_a_long_chain_batch_in_a_small_thread_stack():
+    # The batch's per-block work arrays ((outputs + 1) x 32 doubles: 100 kB for 14 joints)
+    # are on the heap, not the thread's stack: a 64 KiB thread stack runs it.
+    result = subprocess.run([sys.executable, '-c', LONG_CHAIN_IN_A_SMALL_STACK.format(
+        repo=str(REPO))], capture_output=True, text=True, timeout=600,
+        env=dict(os.environ, **{compiled.COMPILE_ENV: '1'}))
+    assert result.returncode == 0 and result.stdout.strip() == 'ok', result.stderr
 
 
 def test_threads_do_not_change_the_batch(monkeypatch):
@@ -298,9 +454,9 @@ void both(int64_t count, const double *x, double *s, double *c)
 def test_sincos_within_one_ulp_of_libm(monkeypatch, tmp_path):
     import ctypes
 
-    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
-    path, built = compiled.build(SINCOS_TEST, 'sincos')
-    assert built and compiled.build(SINCOS_TEST, 'sincos') == (path, False)
+    monkeypatch.setenv(cache.CACHE_ENV, str(tmp_path))
+    path, built = cache.library('sincos', 'test', SINCOS_TEST, ['cc'],
+                                ('-O3', *compiled.FLAGS, *compiled.NATIVE))
     both = ctypes.CDLL(str(path)).both
     both.argtypes = (ctypes.c_int64,) + (ctypes.c_void_p,) * 3
     rng = np.random.default_rng(8)

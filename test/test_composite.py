@@ -14,7 +14,7 @@ from prr_dynamics_ros.core.dynamics.composite import composite_dynamics
 from prr_dynamics_ros.core.dynamics.kernels import InverseDynamics
 from prr_dynamics_ros.core.dynamics.rnea import newton_euler_links, rnea_recursion
 from prr_dynamics_ros.core.robot.chain import Transform
-from prr_dynamics_ros.core.codegen.tracing import compile_function, Trace
+from prr_dynamics_ros.core.codegen.tracing import PythonKernel, trace_kernel
 from prr_dynamics_ros.params.robot import load_urdf
 
 GRAVITY = (0.4, -2.0, -9.0)
@@ -92,7 +92,8 @@ def test_batch_kernels_over_the_whole_angle_range(chain, pmodel):
 def test_newton_euler_links_of_the_prr_are_siciliano_s():
     # The per-link record the recursion reads, against doc/model.md's frames:
     # R_1^0 constant, r_{0,1} = [0, d1, 0], R_i^{i-1} = Rz(θi), r_{i-1,i} = [a_i, 0, 0],
-    # r_{i,Ci} = [lc_i - a_i, 0, 0] (link 1: [0, -lc1, 0]); joint axes z_{i-1} in frame i.
+    # r_{i,Ci} = [lc_i - a_i, 0, 0] (link 1: [0, -lc1, 0]); joint axes z_{i-1} in frame i;
+    # the mass, the first moment m·r_{i,Ci} and the inertia about O_i (parallel axes).
     d1, t2, t3 = 0.3, 0.7, -2.1
     links = newton_euler_links(load_robot().chain, [d1, t2, t3])
     assert [link.prismatic for link in links] == [True, False, False]
@@ -105,9 +106,13 @@ def test_newton_euler_links_of_the_prr_are_siciliano_s():
                 (rz(t3), [1, 0, 0], [-0.5, 0, 0], [0, 0, 1])]
     for link, (rotation, r, r_c, z) in zip(links, expected):
         np.testing.assert_allclose(np.array(link.R, dtype=float), rotation, atol=1e-15)
-        np.testing.assert_allclose([link.r, link.r_c, link.z], [r, r_c, z], atol=1e-15)
+        np.testing.assert_allclose([link.r, link.h, link.z], [r, 50.0 * np.array(r_c), z],
+                                   atol=1e-13)
         assert link.m == 50.0
-        np.testing.assert_array_equal(link.I, 10.0 * np.eye(3))
+        c = np.array(r_c, dtype=float)
+        np.testing.assert_allclose(link.I, 10.0 * np.eye(3) + 50.0 * (c @ c * np.eye(3)
+                                                                      - np.outer(c, c)),
+                                   atol=1e-12)
 
 
 def test_newton_euler_links_put_each_origin_on_the_next_joint_axis():
@@ -128,13 +133,14 @@ def test_newton_euler_links_put_each_origin_on_the_next_joint_axis():
                 np.testing.assert_allclose(link.r, other.r, atol=1e-15)
             rotation = rotation @ np.array(link.R, dtype=float)
             origin = origin + rotation @ np.array(link.r, dtype=float)
-            com = origin + rotation @ np.array(link.r_c, dtype=float)
-            # The same COM from the chain's transforms, origin · motion · tip.
+            # The same pose, and COM, from the chain's transforms, origin · motion · tip.
             motion = _motion(joint, qi)
             pose, position = (pose @ motion.rotation,
                               position + pose @ motion.translation)
             np.testing.assert_allclose(rotation, pose, atol=1e-12)
-            np.testing.assert_allclose(com, position + pose @ joint.link.com, atol=1e-12)
+            if link.m:  # the first moment about O_i over the mass
+                com = origin + rotation @ (np.array(link.h, dtype=float) / link.m)
+                np.testing.assert_allclose(com, position + pose @ joint.link.com, atol=1e-12)
 
 
 def _motion(joint, q):
@@ -168,23 +174,48 @@ def test_composite_bodies_agree_with_newton_euler_passes():
             np.testing.assert_allclose(got + np.zeros(64), want, rtol=1e-12, atol=1e-11)
 
 
+def _python_kernel(count: int, build) -> PythonKernel:
+    """The Python/numpy kernel of ``build`` over ``count`` inputs x0, x1, ... (no parameters)."""
+    return PythonKernel(trace_kernel('test', [('x', count)], 0, lambda x, p: build(*x)))
+
+
 def test_batch_kernel_work_array_and_inputs():
-    trace = Trace()
-    x, y = trace.inputs('x', 2)
-    outputs = [(-x) * y + x * (-y), x * x - (-y) * 3.0, 2.0 * (x - (-y)), 5.0]
-    kernel = compile_function(trace, [x, y], outputs, batch=True)
-    single = compile_function(trace, [x, y], outputs, batch=False)
+    def build(x, y):
+        return [(-x) * y + x * (-y), x * x - (-y) * 3.0, 2.0 * (x - (-y)), 5.0]
+
+    kernel = _python_kernel(2, build)
+    prepared = kernel.prepare(())
     a, b = np.linspace(-2, 2, 7), np.linspace(3, -1, 7)
     a0, b0 = a.copy(), b.copy()
     expected = [-2 * a * b, a * a + 3 * b, 2 * (a + b), 5.0]
-    for result in (kernel(a, b), kernel(a, b, work=np.empty((kernel.slots, 7)))):
+    for result in (kernel.rows([a, b], prepared),
+                   kernel.rows([a, b], prepared, work=np.empty((kernel.slots, 7)))):
         for got, want in zip(result, expected):
             np.testing.assert_allclose(got, want, rtol=1e-15)
     np.testing.assert_array_equal(a, a0)
     np.testing.assert_array_equal(b, b0)
     for k in range(7):
-        np.testing.assert_allclose(single(a[k], b[k]),
+        np.testing.assert_allclose(kernel.values([a[k], b[k]], prepared),
                                    [float(np.broadcast_to(w, (7,))[k]) for w in expected])
+
+
+def test_parameters_are_inputs_prepared_once():
+    # Operations on the parameters alone are split off (prepare) and done once per
+    # parameter set; the per-sample code reads their results.
+    def build(x, p):
+        return [x[0] * (p[0] * p[1]) + p[2], p[0] + p[1], x[0] * x[0]]
+
+    traced = trace_kernel('test', [('x', 1)], 3, build)
+    assert len(traced.prepare) == 2 and traced.operations == 3
+    kernel = PythonKernel(traced)
+    a = np.linspace(-1, 1, 5)
+    for p in ((2.0, 3.0, 1.0), (-1.0, 0.5, 0.0)):
+        prepared = kernel.prepare(p)
+        rows = kernel.rows([a], prepared)
+        np.testing.assert_allclose(rows[0], a * p[0] * p[1] + p[2], rtol=1e-15)
+        assert rows[1] == p[0] + p[1]
+        np.testing.assert_allclose(kernel.values([0.5], prepared),
+                                   [0.5 * p[0] * p[1] + p[2], p[0] + p[1], 0.25])
 
 
 def test_batch_sine_and_cosine_of_any_argument():
@@ -192,18 +223,18 @@ def test_batch_sine_and_cosine_of_any_argument():
     # within tracing.SIN_COS_ERROR (np.sin and np.cos add up to 1 ulp of their
     # own) for any angle: every quadrant, exact quarter turns and their float
     # neighbours, large and negative angles, and an argument itself computed.
-    trace = Trace()
-    (x,) = trace.inputs('x', 1)
-    y = x * 3.0 - 1.0
-    outputs = [tracing.sin(x), tracing.cos(x), tracing.cos(y), tracing.sin(y) * x]
-    kernel = compile_function(trace, [x], outputs, batch=True)
+    def build(x):
+        y = x * 3.0 - 1.0
+        return [tracing.sin(x), tracing.cos(x), tracing.cos(y), tracing.sin(y) * x]
+
+    kernel = _python_kernel(1, build)
     rng = np.random.default_rng(41)
     quarter = np.arange(-40_000, 40_001) * (np.pi / 2)
     large = 10.0 ** rng.uniform(4, 300, 20_000)
     a = np.concatenate([np.linspace(-20, 20, 4001), quarter, np.nextafter(quarter, np.inf),
                         np.nextafter(quarter, -np.inf), rng.uniform(-1e4, 1e4, 20_000),
                         large, -large, [np.pi, -np.pi, 0.0, 1e-300, -5e-324]])
-    got = kernel(a)
+    got = kernel.rows([a], kernel.prepare(()))
     b = 3.0 * a - 1.0
     bound = tracing.SIN_COS_ERROR + np.spacing(1.0)
     for value, want in zip(got[:3], [np.sin(a), np.cos(a), np.cos(b)]):

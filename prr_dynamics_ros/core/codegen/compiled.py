@@ -1,19 +1,22 @@
 """
 The traced kernels compiled to machine code by the C compiler, cached on disk per robot.
 
-:mod:`.tracing` records the dynamics of one robot as straight-line scalar
-code.  Here that code becomes one C file: one sample (q, q̇, q̈ in; the
-outputs out) and a batch (blocks of samples in SIMD lanes, no temporaries per
-operation; callers run chunks of it in threads, without the GIL).  The
-system's C compiler (``$CC``, else ``cc``: the compiler every ROS workspace
-builds with) turns it into a shared library in the cache directory, under a
-name that hashes the source, the compiler, the CPU and this generator's code;
-:mod:`ctypes` loads it.  The first process that meets a robot compiles it
-(1–1.5 s for a 7-joint arm, here); later ones load the library in well under
-a millisecond, and need nothing but the standard library to do so.
+:mod:`.tracing` records the dynamics of one robot structure as straight-line
+scalar code of the per-sample inputs (q, q̇, q̈) and of the parameters (masses,
+gravity, friction).  Here each traced kernel becomes C functions: ``prepare``
+(the parameters' share, once per parameter set), one sample, and a batch
+(blocks of samples in SIMD lanes, no temporaries per operation; callers run
+chunks of it in threads, without the GIL).  The system's C compiler (``$CC``,
+else ``cc``: the compiler every ROS workspace builds with) turns the kernels
+of one robot structure into one shared library in the cache (:mod:`.cache`),
+under a name that hashes the structure, the compiler, the CPU and the
+generators' code, never the parameters: a new payload or identified masses
+reuse it.  :mod:`ctypes` loads it.  The first process that meets a structure
+compiles it (a few seconds for a 7-joint arm, here); later ones load the
+library in well under a millisecond, without tracing anything.
 
 The compiler is optional at run time: without one (or with
-``PRR_DYNAMICS_COMPILE=0``) :func:`compile_kernels` returns ``None`` and the
+``PRR_DYNAMICS_COMPILE=0``) :func:`load_kernels` returns ``None`` and the
 pure-Python/numpy kernels of :mod:`.tracing` run instead, with one INFO line
 in the log.  Nothing here is compiled when the package is imported.
 """
@@ -28,92 +31,116 @@ import os
 import platform
 import shlex
 import shutil
-import subprocess
 import sys
-import tempfile
 import threading
 import time
 from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
-from numpy.typing import ArrayLike
 
-from . import tracing
-from .tracing import Scalar, Sym, Trace
+from . import cache, tracing
+from ..errors import CompileError, UntrustedCacheError
+from .tracing import TracedKernel
 
 #: Environment variable: ``0`` forces the pure-Python/numpy kernels.
 COMPILE_ENV = 'PRR_DYNAMICS_COMPILE'
-#: Environment variable: the directory of the compiled-kernel cache.
-CACHE_ENV = 'PRR_DYNAMICS_CACHE_DIR'
 #: Environment variable: the C compiler (a command line; default ``cc``).
 CC_ENV = 'CC'
-#: The compiler's options: optimised for this CPU (the cache key holds the CPU's
+#: The compiler's options (beside ``-O``): for this CPU (the cache key holds the CPU's
 #: features), and no contraction of a multiply and an add into one FMA, so
 #: that every operation is rounded as written: the same results in SIMD lanes
 #: or not, and as the numpy kernels' operations.
-FLAGS = ('-O3', '-ffp-contract=off', '-fno-math-errno', '-fPIC', '-shared')
+FLAGS = ('-ffp-contract=off', '-fno-math-errno', '-fPIC', '-shared')
 NATIVE = ('-march=native',) if platform.machine().lower() in ('x86_64', 'amd64') else ()
 
 _LOG = logging.getLogger(__name__)
-_fallback_reported = False
+_reported: set[str] = set()
 
 
-class CompiledKernels:
+class Prepared:
+    """The derived values of one parameter set, for a :class:`CompiledKernel` (read-only)."""
+
+    __slots__ = ('values', 'address')
+
+    def __init__(self, values: np.ndarray) -> None:
+        self.values = values
+        self.address = values.ctypes.data
+
+
+class CompiledKernel:
     """
-    The compiled kernels of one robot (:func:`compile_kernels`).
+    One traced kernel in a loaded library: its ``prepare``, one sample, and a batch.
 
-    ``single(q, qd, qdd)``: three vectors of n values (any float array-likes);
-    returns the outputs in trace order (a new float64 array).
-    ``values(x)``: the same for q, q̇, q̈ concatenated (3n floats), as floats.
-    ``batch(q, qd, qdd, out)``: q, q̇, q̈ (N, n) and ``out`` (N, outputs), all
-    C-ordered float64; writes sample k's outputs to ``out[k]``, without the
-    GIL (callers run chunks in threads).  Safe to call from several threads.
+    ``groups``: the sizes of the per-sample input groups (q, q̇, q̈: n each);
+    ``width``: outputs per sample.  :meth:`values` runs one sample through
+    two buffers of this object, under a lock; :meth:`batch` runs without the
+    GIL, and is safe to call from several threads at once.
     """
 
-    def __init__(self, library: ctypes.CDLL, n: int, width: int, path: Path, compiled: bool,
-                 seconds: float) -> None:
-        self.path = path          #: the shared library in the cache directory
-        self.compiled = compiled  #: this process compiled it (else it came from the cache)
-        self.seconds = seconds    #: time spent compiling and loading it
-        self._n, self._width = n, width
-        self._single = library.kernel_single
-        self._single.argtypes, self._single.restype = (ctypes.c_void_p, ctypes.c_void_p), None
-        self._batch = library.kernel_batch
-        self._batch.argtypes = (ctypes.c_int64,) + (ctypes.c_void_p,) * 4
-        self._batch.restype = None
-        # One sample goes through two buffers of this object, under a lock: its
-        # inputs a ctypes array (filled from a list fastest) seen as numpy too.
-        self._x = (ctypes.c_double * (3 * n))()
-        self._x_array, self._y = np.frombuffer(self._x), np.zeros(width)
+    def __init__(self, library: ctypes.CDLL, name: str) -> None:
+        count = ctypes.c_int64.in_dll(library, f'{name}_layout').value
+        layout = list((ctypes.c_int64 * (count + 5)).in_dll(library, f'{name}_layout'))
+        self.name = name
+        self.groups = tuple(layout[1:count + 1])
+        self.parameters, self.derived, self.width, self.operations = layout[count + 1:]
+        self._prepare = library[f'{name}_prepare']
+        self._prepare.argtypes, self._prepare.restype = (ctypes.c_void_p,) * 2, None
+        self._single = library[f'{name}_single']
+        self._single.argtypes, self._single.restype = (ctypes.c_void_p,) * 3, None
+        self._batch = library[f'{name}_batch']
+        self._batch.argtypes = (ctypes.c_int64,) + (ctypes.c_void_p,) * (count + 2)
+        self._batch.restype = ctypes.c_int
+        inputs = sum(self.groups)
+        # One sample's inputs are a ctypes array (filled from a list fastest).
+        self._x = (ctypes.c_double * max(inputs, 1))()
+        self._y = np.zeros(self.width)
         self._addresses = (ctypes.addressof(self._x), self._y.ctypes.data)
         self._lock = threading.Lock()
 
-    def single(self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike) -> np.ndarray:
-        """Return one sample's outputs (a new array) of three vectors of n values."""
-        n, x = self._n, self._x_array
-        with self._lock:
-            x[:n], x[n:2 * n], x[2 * n:] = q, qd, qdd
-            self._single(*self._addresses)
-            return self._y.copy()
+    def prepare(self, parameters: Sequence[float]) -> Prepared:
+        """Return the derived values of ``parameters`` (:attr:`parameters` floats)."""
+        given = np.ascontiguousarray(parameters, dtype=np.float64)
+        if given.shape != (self.parameters,):
+            raise ValueError(f'{self.name} takes {self.parameters} parameters, '
+                             f'got shape {given.shape}')
+        derived = np.zeros(max(self.derived, 1))
+        self._prepare(given.ctypes.data, derived.ctypes.data)
+        derived.flags.writeable = False
+        return Prepared(derived)
 
-    def values(self, x: Sequence[float]) -> list[float]:
-        """Return one sample's outputs as floats, of q, q̇, q̈ concatenated (3n floats)."""
+    def values(self, x: Sequence[float], prepared: Prepared) -> list[float]:
+        """Return one sample's outputs as floats, of its inputs ``x`` (the groups in order)."""
         with self._lock:
             self._x[:] = x
-            self._single(*self._addresses)
+            self._single(self._addresses[0], prepared.address, self._addresses[1])
             return self._y.tolist()
 
-    def batch(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, out: np.ndarray) -> None:
-        """Write the outputs of the samples of C-ordered float64 q, q̇, q̈ (N, n) to ``out``."""
-        for array in (q, qd, qdd, out):
+    def single(self, inputs: Sequence[np.ndarray], prepared: Prepared) -> np.ndarray:
+        """Return one sample's outputs (a new array) of one vector per group."""
+        with self._lock:
+            x = np.frombuffer(self._x)
+            start = 0
+            for size, values in zip(self.groups, inputs):
+                x[start:start + size] = values
+                start += size
+            self._single(self._addresses[0], prepared.address, self._addresses[1])
+            return self._y.copy()
+
+    def batch(self, inputs: Sequence[np.ndarray], prepared: Prepared, out: np.ndarray) -> None:
+        """Write the outputs of ``inputs`` (an (N, size) array per group) to ``out`` (N, width)."""
+        for array in (*inputs, out):
             if array.dtype != np.float64 or not array.flags.c_contiguous:
                 raise TypeError('batch takes C-ordered float64 arrays')
-        if not (q.shape == qd.shape == qdd.shape == (out.shape[0], self._n)
-                and out.shape[1:] == (self._width,)):
-            raise ValueError(f'batch takes q, qd, qdd of shape (N, {self._n}) and out of '
-                             f'shape (N, {self._width})')
-        self._batch(q.shape[0], q.ctypes.data, qd.ctypes.data, qdd.ctypes.data, out.ctypes.data)
+        count = out.shape[0]
+        if not (len(inputs) == len(self.groups)
+                and all(a.shape == (count, size) for a, size in zip(inputs, self.groups))
+                and out.shape == (count, self.width)):
+            raise ValueError(f'batch takes inputs of shapes (N, {self.groups}) and out of '
+                             f'shape (N, {self.width})')
+        if self._batch(count, *(a.ctypes.data for a in inputs), prepared.address,
+                       out.ctypes.data):
+            raise MemoryError(f'{self.name}: no memory for a batch block')
 
 
 class KalmanStep:
@@ -146,44 +173,86 @@ class KalmanStep:
         return self._out.tolist()
 
 
-def cache_directory() -> Path:
-    """Return the kernel cache: ``$PRR_DYNAMICS_CACHE_DIR``, else the user cache directory."""
-    override = os.environ.get(CACHE_ENV)
-    if override:
-        return Path(override)
-    base = os.environ.get('XDG_CACHE_HOME') or os.path.join(os.path.expanduser('~'), '.cache')
-    return Path(base) / 'prr_dynamics_ros'
-
-
-def compile_kernels(trace: Trace, arguments: Sequence[Sym], outputs: Sequence[Scalar],
-                    *, required: bool = False) -> CompiledKernels | None:
+def compiler_command(required: bool = False) -> list[str] | str:
     """
-    Compile (or load from the cache) the kernels of ``outputs`` of ``arguments``.
+    Return the C compiler's command line (``$CC``, else ``cc``), or why none is used.
 
-    ``arguments`` are q, q̇, q̈ in that order (3n symbols).  Returns ``None``
-    when no C compiler is found or ``PRR_DYNAMICS_COMPILE=0`` (the fallback,
-    logged once per process at INFO).  ``required`` ignores the variable and
-    raises ``RuntimeError`` when the compiler is missing or fails.  A failed
-    compilation is otherwise logged as a warning and falls back likewise.
+    Unless ``required``, ``PRR_DYNAMICS_COMPILE=0`` is a reason too.
     """
-    compiler = _enabled_compiler(required)
+    if not required and os.environ.get(COMPILE_ENV, '1').strip() == '0':
+        return f'{COMPILE_ENV}=0'
+    command = shlex.split(os.environ.get(CC_ENV) or 'cc')
+    if not command or shutil.which(command[0]) is None:
+        name = command[0] if command else os.environ.get(CC_ENV)
+        return (f'no C compiler: {name!r} not found (install gcc or clang, '
+                f'or set {CC_ENV})')
+    return command
+
+
+def load_kernels(identity: bytes, names: Sequence[str],
+                 trace: Callable[[], Sequence[TracedKernel]], *, required: bool = False,
+                 build: bool = True, optimisation: str = '-O3') -> Library | None:
+    """
+    Load (or compile, then load) the library of one robot structure.
+
+    ``identity`` says what the kernels compute (the structure and the code
+    that traces it); the library's name hashes it with the toolchain.
+    ``trace()`` returns the :class:`TracedKernel` s named ``names``; it is
+    called only when the library is not in the cache.  Returns ``None`` when
+    no compiler is used (the fallback, logged once per process at INFO), or
+    when the compilation fails or the cache is not to be trusted (a
+    warning); ``required`` raises ``RuntimeError`` instead.  ``build=False``
+    only loads a library that is in the cache (``None``, silently, if it is
+    not); ``optimisation`` is the compiler's ``-O`` option.
+    """
+    compiler = compiler_command(required)
     if isinstance(compiler, str):
-        return _fallback(compiler, required)
-    source = kernel_source(tracing.live_lines(trace, outputs), arguments, outputs)
+        return _fallback(compiler, required, 'info')
+    flags = (optimisation, *FLAGS, *NATIVE)
+    key = hashlib.sha256(identity + _toolchain(tuple(compiler))
+                         + optimisation.encode()).hexdigest()[:24]
     start = time.perf_counter()
     try:
-        path, compiled = build(source, 'kernels', compiler)
-        library = ctypes.CDLL(str(path))
-    except (OSError, RuntimeError) as error:
-        if required:
-            raise RuntimeError(f'compiled dynamics kernels unavailable: {error}') from error
-        _LOG.warning('compiling the dynamics kernels failed (%s); using the numpy kernels',
-                     error)
-        return None
+        try:
+            path, built = cache.library('kernels', key, None, compiler, flags)
+        except FileNotFoundError:
+            if not build:
+                return None
+            path, built = cache.library('kernels', key, library_source(trace()), compiler,
+                                        flags)
+        loaded = ctypes.CDLL(str(path))
+        kernels = {name: CompiledKernel(loaded, name) for name in names}
+    except (OSError, CompileError, UntrustedCacheError) as error:
+        return _fallback(f'{error}', required, 'warning')
     seconds = time.perf_counter() - start
-    if compiled:
+    if built:
         _LOG.info('dynamics kernels compiled in %.1f s, cached in %s', seconds, path.parent)
-    return CompiledKernels(library, len(arguments) // 3, len(outputs), path, compiled, seconds)
+    return Library(kernels, path, built, seconds)
+
+
+class Library:
+    """A loaded library of kernels: ``kernels`` by name, its ``path``, whether ``built`` now."""
+
+    def __init__(self, kernels: dict[str, CompiledKernel], path: Path, built: bool,
+                 seconds: float) -> None:
+        self.kernels = kernels
+        self.path = path          #: the shared library in the cache directory
+        self.built = built        #: this process compiled it (else it came from the cache)
+        self.seconds = seconds    #: time spent compiling and loading it
+
+
+def _fallback(reason: str, required: bool, level: str) -> None:
+    """Report (once per reason and process) why the numpy kernels run; raise if ``required``."""
+    if required:
+        raise RuntimeError(f'compiled dynamics kernels unavailable: {reason}')
+    if reason not in _reported:
+        _reported.add(reason)
+        if level == 'info':
+            _LOG.info('dynamics kernels: pure Python/numpy, not compiled (%s)', reason)
+        else:
+            _LOG.warning('compiled dynamics kernels unavailable (%s); using the numpy kernels',
+                         reason)
+    return None
 
 
 #: The live Kalman step over all joints (:class:`KalmanStep`): the operations of
@@ -230,26 +299,19 @@ def kalman_step(n: int) -> KalmanStep | None:
     Return the compiled Kalman step over ``n`` joints, or ``None`` for the Python loop.
 
     ``None`` when the dynamics kernels would not be compiled either (no
-    compiler, ``PRR_DYNAMICS_COMPILE=0``) or the compilation failed.
+    compiler, ``PRR_DYNAMICS_COMPILE=0``), the cache is not to be trusted, or
+    the compilation failed (a warning).
     """
-    compiler = _enabled_compiler(False)
+    compiler = compiler_command()
     if isinstance(compiler, str):
         return None
+    key = hashlib.sha256(KALMAN.encode() + _toolchain(tuple(compiler))).hexdigest()[:24]
     try:
-        path, _ = build(KALMAN, 'kalman', compiler)
+        path, _ = cache.library('kalman', key, KALMAN, compiler, ('-O3', *FLAGS, *NATIVE))
         return KalmanStep(ctypes.CDLL(str(path)), n)
-    except (OSError, RuntimeError) as error:
+    except (OSError, CompileError, UntrustedCacheError) as error:
         _LOG.warning('compiling the Kalman step failed (%s); using the Python loop', error)
         return None
-
-
-def _fallback(reason: str, required: bool) -> None:
-    global _fallback_reported
-    if required:
-        raise RuntimeError(f'compiled dynamics kernels unavailable: {reason}')
-    if not _fallback_reported:
-        _LOG.info('dynamics kernels: pure Python/numpy, not compiled (%s)', reason)
-        _fallback_reported = True
 
 
 #: Samples per block of the batch kernel: the block's inputs and outputs, one row
@@ -324,20 +386,40 @@ static inline double sign_k(double x)
 FORMATS = dict(tracing.FORMATS, sign='sign_k({0})')
 
 
-def kernel_source(kept: Sequence[tuple[str, str, tuple]], arguments: Sequence[Sym],
-                  outputs: Sequence[Scalar]) -> str:
-    """
-    Return the C source of the kernels of one robot.
+def library_source(kernels: Sequence[TracedKernel]) -> str:
+    """Return the C source of a library of ``kernels`` (:func:`kernel_source` each)."""
+    return '\n'.join(['/* Dynamics kernels of one robot structure, generated by '
+                      'prr_dynamics_ros.core.codegen.compiled. */',
+                      '#include <stdlib.h>', SINCOS, *map(kernel_source, kernels)])
 
-    ``kernel_single(x, out)`` computes one sample (``x``: q, q̇, q̈); ``block`` the
-    :data:`BLOCK` samples of a block, one row per value (``x[i·BLOCK + k]``),
-    so that its loop over samples runs in SIMD lanes, plus a last row: the sum
-    of the |q| whose sines it took, the samples to redo with ``kernel_single`` where
-    that exceeds :data:`SINCOS_LIMIT`; ``kernel_batch`` copies blocks of
-    samples in and out of it.  Both give the same results to the bit.
+
+def kernel_source(kernel: TracedKernel) -> str:
     """
-    n, width, size = len(arguments) // 3, len(outputs), BLOCK
-    angles = sorted({tracing.operand(args[0]) for _, op, args in kept if op in ('sin', 'cos')})
+    Return the C functions of one traced kernel ``<name>_...``.
+
+    ``prepare(p, d)`` computes the derived values ``d`` of the parameters
+    ``p``; ``single(x, d, out)`` one sample (``x``: the groups' inputs
+    concatenated); ``block`` the :data:`BLOCK` samples of a block, one row
+    per value (``x[i·BLOCK + k]``), so that its loop over samples runs in
+    SIMD lanes, plus a last row: the sum of the |q| whose sines it took, the
+    samples to redo with ``single`` where that exceeds :data:`SINCOS_LIMIT`;
+    ``batch`` copies blocks of samples in and out of it, through buffers on
+    the heap (returns 1 when there is no memory for them).  Both give the
+    same results to the bit.  ``<name>_layout`` holds the number of groups,
+    their sizes, then the numbers of parameters, derived values, outputs and
+    operations per sample.
+    """
+    name, size = kernel.name, BLOCK
+    groups = [count for _, count in kernel.groups]
+    inputs, width = sum(groups), kernel.width
+    arguments, derived, outputs = kernel.arguments, kernel.derived, kernel.outputs
+    angles = sorted({tracing.operand(args[0]) for _, op, args in kernel.lines
+                     if op in ('sin', 'cos')})
+
+    def line(name_: str, op: str, args: tuple, trig: bool) -> str:
+        value = (f'{op}_{tracing.operand(args[0])}' if trig and op in ('sin', 'cos')
+                 else FORMATS[op].format(*map(tracing.operand, args)))
+        return f'const double {name_} = {value};'
 
     def body(indent: str, load: Callable[[int], str], trig: str,
              store: Callable[[int], str]) -> list[str]:
@@ -345,80 +427,88 @@ def kernel_source(kept: Sequence[tuple[str, str, tuple]], arguments: Sequence[Sy
         for a in angles:
             lines += [f'{indent}double sin_{a}, cos_{a};',
                       f'{indent}{trig}({a}, &sin_{a}, &cos_{a});']
-        for name, op, args in kept:
-            value = (f'{op}_{tracing.operand(args[0])}' if op in ('sin', 'cos')
-                     else FORMATS[op].format(*map(tracing.operand, args)))
-            lines.append(f'{indent}const double {name} = {value};')
+        lines += [indent + line(*entry, trig=True) for entry in kernel.lines]
         return lines + [f'{indent}{store(i)} = {tracing.operand(o)};'
                         for i, o in enumerate(outputs)]
 
+    loads = [f'    const double {d.name} = d[{j}];' for j, d in enumerate(derived)]
+    copy_in = []
+    offset = 0
+    for g, count in enumerate(groups):
+        copy_in.append(f'                for (int i = 0; i < {count}; i++) '
+                       f'x[({offset} + i) * {size} + k] = a{g}[(start + k) * {count} + i];')
+        offset += count
+    layout = ', '.join(map(str, [len(groups), *groups, len(kernel.parameter_inputs),
+                                 len(derived), width, kernel.operations]))
     return '\n'.join([
-        '/* Dynamics kernels of one robot, generated by '
-        'prr_dynamics_ros.core.codegen.compiled. */',
-        SINCOS,
-        'void kernel_single(const double *restrict x, double *restrict out)',
+        f'const int64_t {name}_layout[] = {{{layout}}};',
+        '',
+        f'void {name}_prepare(const double *restrict p, double *restrict d)',
         '{',
-        *body('    ', lambda i: f'x[{i}]', 'trig_k', lambda i: f'out[{i}]'),
+        *(f'    const double {a.name} = p[{i}];'
+          for i, a in enumerate(kernel.parameter_inputs)),
+        *('    ' + line(*entry, trig=False) for entry in kernel.prepare),
+        *(f'    d[{j}] = {d.name};' for j, d in enumerate(derived)),
+        '    (void)p; (void)d;',
         '}',
         '',
-        'static void block(const double *restrict x, double *restrict out)',
+        f'void {name}_single(const double *restrict x, const double *restrict d, '
+        'double *restrict out)',
         '{',
+        *loads,
+        *body('    ', lambda i: f'x[{i}]', 'trig_k', lambda i: f'out[{i}]'),
+        '    (void)x; (void)d;',
+        '}',
+        '',
+        f'static void {name}_block(const double *restrict x, const double *restrict d, '
+        'double *restrict out)',
+        '{',
+        *loads,
         f'    for (int k = 0; k < {size}; k++) {{',
         *body('        ', lambda i: f'x[{i * size} + k]', 'sincos_k',
               lambda i: f'out[{i * size} + k]'),
         f'        out[{width * size} + k] = '
         + (' + '.join(f'fabs({a})' for a in angles) or '0.0') + ';',
         '    }',
+        '    (void)x; (void)d;',
         '}',
         '',
-        'void kernel_batch(int64_t count, const double *q, const double *qd,',
-        '                  const double *qdd, double *out)',
+        f'int {name}_batch(int64_t count, '
+        + ''.join(f'const double *a{g}, ' for g in range(len(groups)))
+        + 'const double *d, double *out)',
         '{',
-        f'    double x[{3 * n * size}] = {{0.0}};',
-        f'    double rows[{(width + 1) * size}];',
-        f'    double one[{3 * n}];',
+        f'    double *x = calloc({max(inputs, 1) * size}, sizeof(double));',
+        f'    double *rows = malloc({(width + 1) * size} * sizeof(double));',
+        f'    double one[{max(inputs, 1)}];',
+        '    if (x == NULL || rows == NULL) {',
+        '        free(x);',
+        '        free(rows);',
+        '        return 1;',
+        '    }',
         f'    for (int64_t start = 0; start < count; start += {size}) {{',
         f'        const int m = count - start < {size} ? (int)(count - start) : {size};',
         '        for (int k = 0; k < m; k++) {',
-        f'            for (int i = 0; i < {n}; i++) {{',
-        f'                x[i * {size} + k] = q[(start + k) * {n} + i];',
-        f'                x[({n} + i) * {size} + k] = qd[(start + k) * {n} + i];',
-        f'                x[({2 * n} + i) * {size} + k] = qdd[(start + k) * {n} + i];',
-        '            }',
+        *copy_in,
         '        }',
-        '        block(x, rows);',
+        f'        {name}_block(x, d, rows);',
         '        for (int k = 0; k < m; k++) {',
         f'            double *row = out + (start + k) * {width};',
         f'            for (int i = 0; i < {width}; i++) {{',
         f'                row[i] = rows[i * {size} + k];',
         '            }',
         f'            if (!(rows[{width * size} + k] <= LIMIT)) {{',
-        f'                for (int i = 0; i < {3 * n}; i++) {{',
+        f'                for (int i = 0; i < {inputs}; i++) {{',
         f'                    one[i] = x[i * {size} + k];',
         '                }',
-        '                kernel_single(one, row);',
+        f'                {name}_single(one, d, row);',
         '            }',
         '        }',
         '    }',
+        '    free(x);',
+        '    free(rows);',
+        '    return 0;',
         '}',
         ''])
-
-
-def _enabled_compiler(required: bool) -> list[str] | str:
-    """Return :func:`_compiler`, or why not (also ``PRR_DYNAMICS_COMPILE=0``, unless required)."""
-    if not required and os.environ.get(COMPILE_ENV, '1').strip() == '0':
-        return f'{COMPILE_ENV}=0'
-    return _compiler()
-
-
-def _compiler() -> list[str] | str:
-    """Return the C compiler's command line (``$CC``, else ``cc``), or why there is none."""
-    command = shlex.split(os.environ.get(CC_ENV) or 'cc')
-    if not command or shutil.which(command[0]) is None:
-        name = command[0] if command else os.environ.get(CC_ENV)
-        return (f'no C compiler: {name!r} not found (install gcc or clang, '
-                f'or set {CC_ENV})')
-    return command
 
 
 def _cpu() -> str:
@@ -436,55 +526,15 @@ def _cpu() -> str:
 @functools.lru_cache(maxsize=None)
 def _toolchain(compiler: tuple[str, ...]) -> bytes:
     """
-    Return what a library depends on besides its source, read once per process and compiler.
+    Return what a library depends on besides what it computes, once per process and compiler.
 
     The compiler's command and executable (path, size, time), its options,
-    the CPU (:func:`_cpu`), the platform and this generator's own source.
+    the CPU (:func:`_cpu`), the platform and the generators' own source
+    (this module and :mod:`.tracing`).
     """
     executable = os.path.realpath(shutil.which(compiler[0]))
     status = os.stat(executable)
     parts = (*compiler, executable, str(status.st_size), str(status.st_mtime_ns), *FLAGS,
              *NATIVE, _cpu(), sys.platform, platform.machine())
-    return b'\0'.join(part.encode() for part in parts) + Path(__file__).read_bytes()
-
-
-def _cache_key(source: str, compiler: list[str]) -> str:
-    """Hash the source and the toolchain (:func:`_toolchain`)."""
-    return hashlib.sha256(source.encode() + _toolchain(tuple(compiler))).hexdigest()[:24]
-
-
-def build(source: str, prefix: str, compiler: list[str] | None = None) -> tuple[Path, bool]:
-    """
-    Return the shared library of C ``source`` in the cache directory, and whether it was built.
-
-    The library is named ``prefix_<key>.so`` and built once: the compiler
-    writes a temporary file that replaces the library's name atomically, so two
-    processes building it at once both end with a complete library.  Raises
-    ``RuntimeError`` with the compiler's message when it fails, ``OSError``
-    when the directory is not writable.
-    """
-    compiler = compiler if compiler is not None else _compiler()
-    if isinstance(compiler, str):
-        raise RuntimeError(compiler)
-    directory = cache_directory()
-    path = directory / f'{prefix}_{_cache_key(source, compiler)}.so'
-    if path.is_file():
-        return path, False
-    directory.mkdir(mode=0o700, parents=True, exist_ok=True)  # machine code: the user's own
-    handle, temporary = tempfile.mkstemp(dir=directory, prefix=f'.{path.stem}.', suffix='.tmp')
-    os.close(handle)
-    try:
-        with tempfile.TemporaryDirectory(dir=directory, prefix='.build.') as scratch:
-            c_file = Path(scratch) / f'{prefix}.c'
-            c_file.write_text(source)
-            result = subprocess.run([*compiler, *FLAGS, *NATIVE, '-o', temporary, str(c_file),
-                                     '-lm'], capture_output=True, text=True)
-        if result.returncode != 0:
-            message = (result.stderr.strip().splitlines() or ['no message'])[-1]
-            raise RuntimeError(f'{compiler[0]} exited with {result.returncode}: {message}')
-        os.replace(temporary, path)
-    except BaseException:
-        if os.path.exists(temporary):
-            os.unlink(temporary)
-        raise
-    return path, True
+    return (b'\0'.join(part.encode() for part in parts) + Path(__file__).read_bytes()
+            + Path(tracing.__file__).read_bytes())

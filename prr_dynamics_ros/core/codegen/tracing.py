@@ -6,9 +6,12 @@ The RNEA recursion (``rnea.py``) is written once, over plain scalars.  Run on
 folding constants on the way (``0 * x``, ``1 * x``, ``x + 0``) and sharing
 repeated subexpressions, so that the structure of a robot (axes along z,
 rotations with zero entries, links without offsets) costs nothing at run time.
-:func:`compile_function` turns the record into a Python function, on floats
-(one sample, ``math.sin``) or on numpy arrays (a batch, numpy ufuncs, sine and
-cosine from tan(x/2) to within :data:`SIN_COS_ERROR`): one algorithm, two speeds.
+:func:`trace_kernel` records a computation of per-sample inputs (q, q̇, q̈) and
+parameters (masses, gravity, friction), and splits it into what depends on the
+parameters alone, done once per parameter set, and what is done per sample.
+:class:`PythonKernel` runs the record as Python, on floats (one sample,
+``math.sin``) or on numpy arrays (a batch, numpy ufuncs, sine and cosine from
+tan(x/2) to within :data:`SIN_COS_ERROR`): one algorithm, two speeds.
 :mod:`.compiled` writes the same straight-line code in C and compiles it to
 machine code when a C compiler is installed; these functions are its fallback.
 """
@@ -16,6 +19,7 @@ machine code when a C compiler is installed; these functions are its fallback.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Callable, Sequence, Union
 
 import numpy as np
@@ -202,8 +206,10 @@ def operand(value: Scalar) -> str:
 _UFUNCS = {'+': 'add', '-': 'subtract', '*': 'multiply', 'neg': 'negative',
            'sign': 'sign'}
 
+Line = tuple[str, str, tuple]
 
-def live_lines(trace: Trace, outputs: Sequence[Scalar]) -> list[tuple[str, str, tuple]]:
+
+def live_lines(trace: Trace, outputs: Sequence[Scalar]) -> list[Line]:
     """Return the recorded operations that ``outputs`` depend on, in order."""
     needed = {o.name for o in outputs if isinstance(o, Sym)}
     kept = []
@@ -215,49 +221,142 @@ def live_lines(trace: Trace, outputs: Sequence[Scalar]) -> list[tuple[str, str, 
     return kept
 
 
-def straight_line(kept: Sequence[tuple[str, str, tuple]], indent: str) -> list[str]:
+def straight_line(kept: Sequence[Line], indent: str) -> list[str]:
     """Return one scalar assignment per operation, ``t7 = t3 * q1``; functions by name."""
     return [f'{indent}{name} = ' + FORMATS[op].format(*map(operand, args))
             for name, op, args in kept]
 
 
-def compile_function(trace: Trace, arguments: Sequence[Sym],
-                     outputs: Sequence[Scalar], *, batch: bool) -> Callable:
+@dataclass(frozen=True)
+class TracedKernel:
     """
-    Build a function of ``arguments`` returning the tuple ``outputs``.
+    A traced computation of per-sample inputs and parameters, split by what it depends on.
 
-    Without ``batch`` the function works on floats (``math.sin``).  With
-    ``batch`` it works on equal-length numpy arrays and writes every result
-    into a row of one preallocated 2-D work array (numpy ufuncs with ``out``),
-    a row being reused as soon as its value is dead: no allocation per
-    operation, and a working set that stays in cache.  The batch function
-    takes an optional keyword ``work``, an array of shape (``kernel.slots``,
-    length) to reuse across calls; returned arrays are rows of it.  Inputs
-    are never written to.  Outputs that folded to constants are returned as
-    floats in both cases.
+    ``groups`` are the per-sample inputs: (prefix, size) each, e.g. q, q̇, q̈;
+    ``parameters`` the number of parameter inputs ``p0``, ``p1``, ...: values
+    that change rarely (masses, gravity, friction).  ``prepare`` holds the
+    operations on parameters alone, done once per parameter set, and
+    ``derived`` the values of them that the per-sample operations ``lines``
+    (or the outputs directly) read.  One sample's ``outputs`` are the values
+    of ``outputs`` given the sample inputs and ``derived``.
     """
-    kept = live_lines(trace, outputs)
-    names = ', '.join(a.name for a in arguments)
-    if batch:
-        body, slots = _batch_body(kept, outputs)
-        header = [f'def kernel({names}, *, work=None):',
-                  '    if work is None:',
-                  f'        work = empty(({slots}, len({arguments[0].name})))',
-                  *([f"    {', '.join(f'w{k}' for k in range(slots))}, = work"] if slots else [])]
-        namespace = {'empty': np.empty, 'tan': np.tan, 'divide': np.divide,
-                     **{f: getattr(np, f) for f in _UFUNCS.values()}}
-    else:
-        body = straight_line(kept, '    ')
-        body.append(f"    return ({', '.join(map(operand, outputs))},)")
-        header, slots = [f'def kernel({names}):'], 0
-        namespace = {'sin': math.sin, 'cos': math.cos, 'sign': float_sign}
-    source = '\n'.join([*header, *body])
-    exec(compile(source, f'<traced kernel, {len(kept)} operations>', 'exec'), namespace)
-    kernel = namespace['kernel']
-    kernel.source = source
-    kernel.operations = len(kept)
-    kernel.slots = slots
-    return kernel
+
+    name: str
+    groups: tuple[tuple[str, int], ...]
+    arguments: tuple[Sym, ...]
+    parameter_inputs: tuple[Sym, ...]
+    prepare: tuple[Line, ...]
+    derived: tuple[Sym, ...]
+    lines: tuple[Line, ...]
+    outputs: tuple[Scalar, ...]
+
+    @property
+    def width(self) -> int:
+        """Return the number of outputs per sample."""
+        return len(self.outputs)
+
+    @property
+    def operations(self) -> int:
+        """Return the arithmetic operations per sample (those on parameters alone excluded)."""
+        return len(self.lines)
+
+
+def trace_kernel(name: str, groups: Sequence[tuple[str, int]], parameters: int,
+                 build: Callable[..., Sequence[Scalar]]) -> TracedKernel:
+    """
+    Trace ``build(*groups, parameters)`` into a :class:`TracedKernel`.
+
+    ``build`` receives one list of input symbols per group and the list of
+    ``parameters`` parameter symbols, and returns the outputs (symbols or
+    constants).  The operations are split into those on the parameters alone
+    and those on the sample inputs (:class:`TracedKernel`).
+    """
+    trace = Trace()
+    inputs = [trace.inputs(prefix, size) for prefix, size in groups]
+    parameter_inputs = trace.inputs('p', parameters)
+    outputs = tuple(build(*inputs, parameter_inputs))
+    per_sample = {a.name for group in inputs for a in group}
+    prepare, lines = [], []
+    for line in live_lines(trace, outputs):
+        if any(isinstance(a, Sym) and a.name in per_sample for a in line[2]):
+            per_sample.add(line[0])
+            lines.append(line)
+        else:
+            prepare.append(line)
+    derived: dict[str, Sym] = {}
+    for value in (*(a for _, _, args in lines for a in args), *outputs):
+        if isinstance(value, Sym) and value.name not in per_sample:
+            derived.setdefault(value.name, value)
+    return TracedKernel(name, tuple(groups), tuple(a for group in inputs for a in group),
+                        tuple(parameter_inputs), tuple(prepare), tuple(derived.values()),
+                        tuple(lines), outputs)
+
+
+class PythonKernel:
+    """
+    A :class:`TracedKernel` run as Python: floats for one sample, numpy for a batch.
+
+    :meth:`prepare` computes the derived values of a parameter set;
+    :meth:`values` one sample (``math.sin``); :meth:`rows` a batch, in numpy
+    ufuncs writing every result into a row of one preallocated 2-D work
+    array, a row being reused as soon as its value is dead: no allocation per
+    operation, and a working set that stays in cache.
+    """
+
+    def __init__(self, traced: TracedKernel) -> None:
+        self.traced = traced
+        self.width = traced.width
+        self.operations = traced.operations
+        self.groups = tuple(size for _, size in traced.groups)
+        derived = ', '.join(d.name for d in traced.derived)
+        unpack = [f'    {derived}, = derived'] if traced.derived else []
+        parameters = ', '.join(p.name for p in traced.parameter_inputs)
+        self._prepare = _function(
+            [f'def prepare({parameters}):', *straight_line(traced.prepare, '    '),
+             f'    return ({derived}{"," if traced.derived else ""})'],
+            {'sin': math.sin, 'cos': math.cos, 'sign': float_sign}, traced.name)
+        arguments = ', '.join(a.name for a in traced.arguments)
+        self._single = _function(
+            [f'def single({arguments}, derived):', *unpack,
+             *straight_line(traced.lines, '    '),
+             f"    return [{', '.join(map(operand, traced.outputs))}]"],
+            {'sin': math.sin, 'cos': math.cos, 'sign': float_sign}, traced.name)
+        body, self.slots = _batch_body(list(traced.lines), traced.outputs)
+        self._batch = _function(
+            [f'def batch({arguments}, derived, work):', *unpack,
+             *([f"    {', '.join(f'w{k}' for k in range(self.slots))}, = work"]
+               if self.slots else []), *body],
+            {'tan': np.tan, 'divide': np.divide, **{f: getattr(np, f) for f in _UFUNCS.values()}},
+            traced.name)
+
+    def prepare(self, parameters: Sequence[float]) -> tuple[float, ...]:
+        """Return the derived values of a parameter set (floats)."""
+        return self._prepare(*map(float, parameters))
+
+    def values(self, x: Sequence[float], derived: tuple[float, ...]) -> list[float]:
+        """Return one sample's outputs (floats) of its inputs ``x``, the groups concatenated."""
+        return self._single(*x, derived)
+
+    def rows(self, columns: Sequence[np.ndarray], derived: tuple[float, ...],
+             work: np.ndarray | None = None) -> tuple:
+        """
+        Return the outputs of a batch: one array per output, or a float for a constant.
+
+        ``columns``: one 1-D array per input (the groups' inputs in order), of
+        equal length; never written to.  ``work``: an array of shape
+        (:attr:`slots`, length) to reuse across calls; the arrays returned are
+        rows of it.
+        """
+        if work is None:
+            work = np.empty((self.slots, len(columns[0])))
+        return self._batch(*columns, derived, work)
+
+
+def _function(lines: list[str], namespace: dict, name: str) -> Callable:
+    """Define the function of source ``lines`` in ``namespace``; return it."""
+    source = '\n'.join(lines)
+    exec(compile(source, f'<traced kernel {name}>', 'exec'), namespace)
+    return namespace[lines[0][4:lines[0].index('(')]]
 
 
 def _batch_body(kept: list, outputs: Sequence[Scalar]) -> tuple[list[str], int]:

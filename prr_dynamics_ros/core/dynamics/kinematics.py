@@ -23,11 +23,12 @@ moment μ) applied by the environment to the link then costs the joints
 
 from __future__ import annotations
 
+from typing import Sequence
+
 import numpy as np
 from numpy.typing import ArrayLike
-from typing import Callable
 
-from ..codegen import tracing
+from ..codegen.tracing import Scalar
 from ..robot.chain import SerialChain
 from .spatial import apply, apply_t, cross, dot, IDENTITY, joint_geometry, plus, ZERO
 
@@ -132,22 +133,19 @@ def wrench_torque(chain: SerialChain, q: ArrayLike, force: ArrayLike, moment: Ar
     return tau[0] if single else tau
 
 
-def tip_jacobian_kernel(chain: SerialChain) -> Callable[..., tuple]:
+def tip_jacobian(chain: SerialChain, q: Sequence[Scalar]) -> list[Scalar]:
     """
-    Return a function of the n joint positions (floats) giving the tip's local Jacobian.
+    The geometric Jacobian of the tip (the origin of link n) in link n's frame, over scalars.
 
-    The geometric Jacobian of the origin of link n in link n's frame (as
-    :func:`geometric_jacobian` rotated into that frame, Pinocchio's LOCAL),
-    traced once (:mod:`.tracing`) into straight-line float code, so that one
-    sample (the live contact wrench) costs tens of µs instead of hundreds in
-    the batch code.  It returns the 6n entries row-major (rows [linear;
-    angular], m/s and rad/s per unit joint velocity).  Recursion from the tip
-    to the base in the frames of :func:`.spatial.joint_geometry`: r_{i−1} =
-    p_i + R_i r_i, O_i → O_n, and R_n^{i−1} = R_i R_n^i.
+    As :func:`geometric_jacobian` rotated into that frame (Pinocchio's LOCAL),
+    written over scalars so that it is traced into a kernel (one sample, the
+    live contact wrench, costs µs instead of the batch code's hundreds).
+    Returns the 6n entries row-major (rows [linear; angular], m/s and rad/s
+    per unit joint velocity).  Recursion from the tip to the base in the
+    frames of :func:`.spatial.joint_geometry`: r_{i−1} = p_i + R_i r_i,
+    O_i → O_n, and R_n^{i−1} = R_i R_n^i.
     """
-    trace = tracing.Trace()
     n = chain.dof
-    q = trace.inputs('q', n)
     columns = [None] * n
     r, to_tip = ZERO, IDENTITY  # O_i → O_n in frame i; R_n^i
     for i in reversed(range(n)):
@@ -160,5 +158,4 @@ def tip_jacobian_kernel(chain: SerialChain) -> Callable[..., tuple]:
         r, to_tip = plus(p, apply(rot, r)), tuple(
             tuple(dot(rot[a], tuple(to_tip[k][b] for k in range(3))) for b in range(3))
             for a in range(3))
-    outputs = [columns[i][row] for row in range(6) for i in range(n)]
-    return tracing.compile_function(trace, q, outputs, batch=False)
+    return [columns[i][row] for row in range(6) for i in range(n)]

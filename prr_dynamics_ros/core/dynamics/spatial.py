@@ -1,13 +1,15 @@
 """
 3-vectors and 3×3 matrices as tuples of scalars, and a joint's geometry, for traced code.
 
-The recursions of :mod:`.rnea`, :mod:`.composite`, :mod:`.regressor` and
-:mod:`.kinematics` are written over these: on floats, numpy arrays or the
+The recursions of :mod:`.rnea`, :mod:`.composite`, :mod:`.regressor`,
+:mod:`.coriolis` and :mod:`.kinematics` are written over these: on floats, numpy arrays or the
 traced symbols of :mod:`..codegen.tracing` alike, so that one algorithm runs
 directly and as generated code.  Zero and one constants fold away when traced.
 """
 
 from __future__ import annotations
+
+from typing import Sequence
 
 import numpy as np
 
@@ -92,3 +94,38 @@ def joint_geometry(joint: Joint, q: Scalar) -> tuple[Mat, Vec, Vec, Vec]:
         return rot, z, tip_offset, plus(origin, apply(rot, tip_offset))
     moved = plus(tip_offset, scale(q, z))
     return rot, z, plus(apply_t(rot, origin), moved), plus(origin, apply(rot, moved))
+
+
+def body_inertial(parameters: Sequence[Scalar]) -> tuple[Scalar, Vec, Mat]:
+    """
+    Mass, first moment and inertia tensor of a body's 10 inertial parameters.
+
+    ``parameters``: [m, m·cx, m·cy, m·cz, Ixx, Ixy, Iyy, Ixz, Iyz, Izz], the
+    inertia about the frame origin (:mod:`..robot.inertial`).
+    """
+    m, hx, hy, hz, xx, xy, yy, xz, yz, zz = parameters
+    return m, (hx, hy, hz), ((xx, xy, xz), (xy, yy, yz), (xz, yz, zz))
+
+
+def rotate_inertia(rot: Mat, inertia: Mat) -> Mat:
+    """R·I·Rᵀ for a symmetric I, computing the upper triangle only."""
+    left = tuple(tuple(dot(rot[a], tuple(inertia[k][b] for k in range(3))) for b in range(3))
+                 for a in range(3))
+    upper = {(a, b): dot(left[a], rot[b]) for a in range(3) for b in range(a, 3)}
+    return tuple(tuple(upper[min(a, b), max(a, b)] for b in range(3)) for a in range(3))
+
+
+def shift_inertia(inertia: Mat, mass: Scalar, first: Vec, p: Vec) -> Mat:
+    """
+    Rotational inertia about O' of a body known about O, where p = O'→O.
+
+    ``first`` is the first moment of mass about O (mass × O→COM); all in one frame.
+    I_O' = I_O + m(|p|²·1 − p·pᵀ) + 2(p·h)·1 − (h·pᵀ + p·hᵀ).
+    """
+    diagonal = plus((mass * dot(p, p),) * 3, (2.0 * dot(p, first),) * 3)
+    out = {}
+    for a in range(3):
+        for b in range(a, 3):
+            term = inertia[a][b] - mass * p[a] * p[b] - (first[a] * p[b] + p[a] * first[b])
+            out[a, b] = term + diagonal[a] if a == b else term
+    return tuple(tuple(out[min(a, b), max(a, b)] for b in range(3)) for a in range(3))
