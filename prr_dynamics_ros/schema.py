@@ -93,6 +93,9 @@ OUTPUT_QOS_DEPTH = 1000
 
 JOINT_STATE_TYPE = 'sensor_msgs/msg/JointState'
 MASS_MATRIX_TYPE = 'std_msgs/msg/Float64MultiArray'
+#: The Coriolis matrix C(q, q̇) (Christoffel symbols; C·q̇ is the coriolis term), an optional
+#: output of the node (``publish_coriolis_matrix``): laid out as the mass matrix.
+CORIOLIS_MATRIX = 'coriolis_matrix'
 
 
 def output_topic(name: str, namespace: str = OUTPUT_NAMESPACE) -> str:

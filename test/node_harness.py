@@ -158,19 +158,21 @@ class Peer:
     """
 
     def __init__(self, context: rclpy.Context, input_topic: str, namespace: str,
-                 terms: Sequence[str] = TERMS) -> None:
+                 terms: Sequence[str] = TERMS,
+                 matrices: Sequence[str] = ('mass_matrix',)) -> None:
         self.node = rclpy.create_node(f'test_peer_{os.getpid()}_{id(self)}', context=context)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
         qos = QoSProfile(depth=10000)
         self.publisher = self.node.create_publisher(JointState, input_topic, qos)
-        self.topics = [f'{namespace}/{term}' for term in terms] + [f'{namespace}/mass_matrix']
+        self.topics = ([f'{namespace}/{term}' for term in terms]
+                       + [f'{namespace}/{matrix}' for matrix in matrices])
         self.torque_topic = self.topics[0]
         self.received: dict[str, list[Any]] = {topic: [] for topic in self.topics}
         self.stamps: set[int] = set()
         self.subscriptions = [
             self.node.create_subscription(
-                Float64MultiArray if topic.endswith('mass_matrix') else JointState, topic,
+                Float64MultiArray if topic.rsplit('/', 1)[1] in matrices else JointState, topic,
                 self._receiver(topic), qos)
             for topic in self.topics]
 

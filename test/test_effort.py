@@ -330,8 +330,15 @@ def test_identify_friction_recovers_the_simulated_friction(model, rubbing, tmp_p
     coulomb = np.array([joint.friction for joint in fitted.chain.joints])
     assert np.all(np.abs(viscous - DAMPING) <= np.maximum(0.05 * DAMPING, 0.02)), viscous
     assert np.all(np.abs(coulomb - COULOMB) <= np.maximum(0.05 * COULOMB, 0.02)), coulomb
-    assert identify_friction.main([str(bag), '--urdf', str(UR5), '--offset']) == 0
+    # --offset: the fitted offsets go into the params file (friction.offset) too
+    with_offset = tmp_path / 'offset.yaml'
+    assert identify_friction.main([str(bag), '--urdf', str(UR5), '--offset', '--output',
+                                   str(with_offset)]) == 0
     assert 'offset' in capsys.readouterr().out
+    fits = identify_friction.identify(bag, '/joint_states', model, offset=True)
+    offsets = np.array([joint.offset for joint in load_robot(with_offset).chain.joints])
+    np.testing.assert_allclose(offsets, [f.offset for f in fits], rtol=0, atol=1e-6)
+    assert np.abs(offsets).max() > 0
 
 
 def test_friction_parameters_override_the_urdf_dynamics():

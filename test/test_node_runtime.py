@@ -401,3 +401,95 @@ def test_tool_wrench_applied_refused_and_expired(colcon_install, context, proces
     assert node.stop() == 0
     log = node.output()
     assert 'NaN or inf' in log and 'no longer applied' in log and 'Traceback' not in log
+
+
+def _libraries(cache: Path) -> set[str]:
+    return {path.name for path in cache.glob('kernels_*.so')}
+
+
+def test_payload_changes_compile_nothing(colcon_install, context, processes, peers, tmp_path):
+    # The default configuration (compiled kernels): the library of the PRR's structure
+    # is built at the start, and three payload values later the cache holds no other;
+    # every sample matches the model of its time.
+    cache = tmp_path / 'cache'
+    node = start_node(colcon_install, processes, tmp_path,
+                      env={'PRR_DYNAMICS_COMPILE': '1', 'PRR_DYNAMICS_CACHE_DIR': str(cache)})
+    peer = Peer(context, 'joint_states', '/inverse_dynamics')
+    peers.append(peer)
+    peer.wait_connected()
+    k = peer.prime(NAMES, -50)
+    after_start = _libraries(cache)
+    assert len(after_start) == 1, after_start
+    masses = (2.0, 0.0, 3.5)
+    for mass in masses:
+        results = set_each(peer, {'payload.mass': mass, 'payload.com': [0.1, 0.0, 0.0]})
+        assert all(r.successful for r in results), [r.reason for r in results]
+        ks = list(range(k, k + 30))
+        peer.send(messages(ks), [sample(j)[0] for j in ks])
+        model = reference_model(**{'payload.mass': mass, 'payload.com': [0.1, 0.0, 0.0]})
+        assert {which_model(peer, sample(j)[0], [model], sample(j)[1]) for j in ks} == {0}
+        k = ks[-1] + 1
+    assert _libraries(cache) == after_start
+    assert node.stop() == 0
+    assert '(estimator kalman, compiled kernels)' in node.output()
+
+
+def test_a_new_structure_runs_numpy_kernels_until_compiled(colcon_install, context, processes,
+                                                           peers, tmp_path):
+    # A link length is part of the structure: its change compiles a new library, off the
+    # executor thread; the node answers at once and computes the new model with the numpy
+    # kernels meanwhile, then with the compiled ones.
+    cache = tmp_path / 'cache'
+    node = start_node(colcon_install, processes, tmp_path,
+                      env={'PRR_DYNAMICS_COMPILE': '1', 'PRR_DYNAMICS_CACHE_DIR': str(cache)})
+    peer = Peer(context, 'joint_states', '/inverse_dynamics')
+    peers.append(peer)
+    peer.wait_connected()
+    k = peer.prime(NAMES, -50)
+    [result] = set_each(peer, {'link2.length': 1.3})
+    assert result.successful, result.reason
+    models = [reference_model(), reference_model(**{'link2.length': 1.3})]
+    deadline = time.monotonic() + 120
+    while 'compiled kernels of the new robot installed' not in node.output():
+        assert time.monotonic() < deadline, node.output()
+        ks = list(range(k, k + 20))
+        peer.send(messages(ks), [sample(j)[0] for j in ks])
+        assert {which_model(peer, sample(j)[0], models, sample(j)[1]) for j in ks} == {1}
+        k = ks[-1] + 1
+    ks = list(range(k, k + 50))
+    peer.send(messages(ks), [sample(j)[0] for j in ks])
+    assert {which_model(peer, sample(j)[0], models, sample(j)[1]) for j in ks} == {1}
+    assert len(_libraries(cache)) == 2
+    assert node.stop() == 0
+    assert 'numpy kernels until the new structure is compiled' in node.output()
+
+
+def test_coriolis_matrix_output(colcon_install, context, processes, peers, tmp_path):
+    # Off by default; with publish_coriolis_matrix, C(q, q̇) at the velocities the node
+    # used (the outputs' velocity field), row-major like the mass matrix.
+    node = start_node(colcon_install, processes, tmp_path, '-p', 'publish_coriolis_matrix:=true')
+    peer = Peer(context, 'joint_states', '/inverse_dynamics',
+                matrices=('mass_matrix', 'coriolis_matrix'))
+    peers.append(peer)
+    peer.wait_connected()
+    k = peer.prime(NAMES, -50)
+    ks = list(range(k, k + 40))
+    peer.send(messages(ks), [sample(j)[0] for j in ks])
+    model = reference_model()
+    for j in ks:
+        outputs = peer.outputs(sample(j)[0])
+        torque = outputs['/inverse_dynamics/torque']
+        c = np.reshape(outputs['/inverse_dynamics/coriolis_matrix'].data, (3, 3))
+        expected = model.coriolis_matrix(torque.position, torque.velocity)
+        np.testing.assert_allclose(c, expected, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(c @ np.array(torque.velocity),
+                                   outputs['/inverse_dynamics/coriolis'].effort,
+                                   rtol=1e-9, atol=1e-9)
+    assert node.stop() == 0
+    plain = start_node(colcon_install, processes, tmp_path)
+    other = Peer(context, 'joint_states', '/inverse_dynamics')
+    peers.append(other)
+    other.wait_connected()
+    other.spin_until(lambda: other.node.count_publishers('/inverse_dynamics/coriolis_matrix') == 0,
+                     30, 'no publisher of ~/coriolis_matrix by default')
+    assert plain.stop() == 0

@@ -17,6 +17,7 @@ kernels: nothing is traced or compiled for it.
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -72,6 +73,10 @@ class RobotModel:
     @property
     def compiled(self) -> bool:
         """Whether the kernels run as machine code (else as Python/numpy)."""
+        return self._dynamics.compiled
+
+    def load_kernels(self) -> bool:
+        """Load (or compile) the dynamics kernels now; return :attr:`compiled`."""
         return self._dynamics.compiled
 
     @property
@@ -211,6 +216,10 @@ class RobotModel:
         n = self.dof
         c = np.ascontiguousarray(self._evaluation('coriolis').batch(inputs)).reshape(-1, n, n)
         return c[0] if single else c
+
+    def coriolis_values(self, q: Sequence[float], qd: Sequence[float]) -> list[float]:
+        """Return one sample's C(q, q̇) row-major as floats (n·n; :meth:`coriolis_matrix`)."""
+        return self._evaluation('coriolis').values([*q, *qd])
 
     def jacobian(self, q, frame: str = 'world', link: int | None = None,
                  point=(0.0, 0.0, 0.0)):

@@ -116,6 +116,10 @@ class OutputEncoder:
         out.append(self._matrix_head + self._matrix.tail.pack(*mass_matrix))
         return out
 
+    def encode_matrix(self, values: Sequence[float]) -> bytes:
+        """CDR of an n×n Float64MultiArray laid out as the mass matrix (the Coriolis matrix)."""
+        return self._matrix_head + self._matrix.tail.pack(*values)
+
     def encode_external(self, sec: int, nanosec: int, frame_id: str, q: Sequence[float],
                         qd: Sequence[float], tau_ext: Sequence[float]) -> bytes:
         """CDR of ``external_torque``: the JointState of the terms with ``effort`` = τ_ext."""

@@ -51,6 +51,7 @@ NODE_SETTINGS: dict[str, Any] = {
     'wrench_damping': WRENCH_DAMPING,   # λ of the tip wrench's damped least squares
     'robot_description_source': 'parameter',  # parameter, topic (robot_description) or file
     'tool_wrench_timeout': 0.5,   # s: an older ~/tool_wrench stops being applied
+    'publish_coriolis_matrix': False,  # also publish (and record) ~/coriolis_matrix
 }
 #: The settings of the effort outputs, read at start (they decide which topics exist).
 EFFORT_SETTINGS = ('effort_kind', 'external_method', 'observer_gain', 'collision_thresholds',

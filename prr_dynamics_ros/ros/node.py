@@ -20,10 +20,13 @@ parameters (:mod:`.robot_source`).
 from __future__ import annotations
 
 import array
+import dataclasses
 import gc
 import math
 import sys
+import threading
 import time
+from dataclasses import dataclass
 from typing import Any, Sequence
 
 import rclpy
@@ -36,6 +39,7 @@ from std_msgs.msg import Float64MultiArray
 from .. import schema
 from ..core import live
 from ..core.errors import ConfigError
+from ..core.dynamics.kernels import kernels_ready
 from ..core.model import RobotModel
 from ..io.bag_writer import BagWriter as BagRecorder, RecordingError, STORAGES
 from ..io.messages import DecodedJointState, JointStateDecoder, OutputEncoder
@@ -55,6 +59,24 @@ _NOT_PIPELINE = ('warn_throttle_period', 'tool_wrench_timeout', 'input_qos_depth
                  'output_qos_depth', 'record_bag', 'record_storage', 'executor')
 #: Exit code for invalid parameters (as the other tools).
 EXIT_INVALID = 2
+#: s between two looks for kernels compiled off the executor thread.
+COMPILE_POLL = 0.05
+
+
+@dataclass(frozen=True)
+class Built:
+    """
+    What a parameter set gives the node: its settings, and what changed.
+
+    ``source``: the new robot (``None``: unchanged); ``pipeline``: new estimators
+    (``None``: unchanged); ``pending``: the new robot with its compiled kernels,
+    still to be compiled (``source`` then runs numpy kernels meanwhile).
+    """
+
+    settings: dict[str, Any]
+    source: robot_source.RobotSource | None = None
+    pipeline: live.LivePipeline | None = None
+    pending: robot_source.RobotSource | None = None
 
 
 def plain_value(value: Any) -> Any:
@@ -136,6 +158,10 @@ def validate_settings(values: dict[str, Any]) -> dict[str, Any]:
         'tool_wrench_timeout': at_least('tool_wrench_timeout',
                                         values['tool_wrench_timeout'], 0.0, strict=True),
     }
+    if not isinstance(values['publish_coriolis_matrix'], bool):
+        raise ConfigError(f'publish_coriolis_matrix must be true or false, got '
+                          f'{values["publish_coriolis_matrix"]!r}')
+    checked['publish_coriolis_matrix'] = values['publish_coriolis_matrix']
     if not isinstance(values['record_bag'], str):
         raise ConfigError(f'record_bag must be a path (string), got '
                           f'{values["record_bag"]!r}')
@@ -181,6 +207,9 @@ class InverseDynamicsNode(Node):
         self._description_text = ''
         self._last_warning: dict[object, float] = {}
         self._restarts = 0
+        self._generation = 0   # counts the runtime changes, so that a late compilation yields
+        self._compiled: tuple[int, robot_source.RobotSource] | None = None
+        self._compile_timer = None
         self.runtime = parameters.RuntimeParameters(self, values, defaults, self._build,
                                                     self._apply)
         if self.description_source == 'topic':
@@ -196,6 +225,7 @@ class InverseDynamicsNode(Node):
         if source.chain is not None:
             self.get_logger().info(source.describe())
         self.model = model = source.model
+        model.load_kernels()  # compiled (or loaded) now, not at the first sample
         self.pipeline = self._new_pipeline(model, settings)
         terms = schema.published_terms(model)
         self.encoder = OutputEncoder(model.joint_names, terms)
@@ -207,6 +237,14 @@ class InverseDynamicsNode(Node):
             self.create_publisher(Float64MultiArray, f'~/{schema.MASS_MATRIX}', qos))
         self.recorder, self._input_connection, self._recordings = self._open_recording(
             [msgtype for _, msgtype in schema.output_types(terms)])
+        self._coriolis = None
+        if settings['publish_coriolis_matrix']:
+            model.coriolis_values([0.0] * model.dof, [0.0] * model.dof)  # its kernel, now
+            publisher = self.create_publisher(Float64MultiArray,
+                                              f'~/{schema.CORIOLIS_MATRIX}', qos)
+            connection = None if self.recorder is None else self.recorder.add_topic(
+                publisher.topic_name, schema.MASS_MATRIX_TYPE, settings['output_qos_depth'])
+            self._coriolis = (publisher, connection)
         stage = self.pipeline.external
         self.effort = None if stage is None else EffortOutputs(
             self, stage, self.encoder, settings['output_qos_depth'], self.recorder,
@@ -222,9 +260,11 @@ class InverseDynamicsNode(Node):
             QoSProfile(depth=settings['input_qos_depth']), raw=True)
         self.get_logger().info(
             f'inverse dynamics of {model.dof} joints {model.joint_names} '
-            f'(estimator {settings["estimator"]}): '
+            f'(estimator {settings["estimator"]}, '
+            f'{"compiled" if model.compiled else "numpy"} kernels): '
             f'{self.subscription.topic_name} -> '
             f'{", ".join(p.topic_name for p in self._output_publishers)}'
+            + (f', {self._coriolis[0].topic_name}' if self._coriolis else '')
             + (f'; with efforts ({stage.kind}, {stage.method}): '
                f'{", ".join(p.topic_name for p in self.effort.publishers.values())}'
                if stage else '')
@@ -286,21 +326,22 @@ class InverseDynamicsNode(Node):
         except ValueError as error:  # a per-joint list of the wrong length
             raise ConfigError(str(error)) from None
 
-    def _build(self, values: dict[str, Any], model_changed: bool
-               ) -> tuple[dict[str, Any], robot_source.RobotSource | None,
-                          live.LivePipeline | None]:
+    def _build(self, values: dict[str, Any], model_changed: bool) -> Built:
         """
         Check a whole parameter set; return its settings, its robot and its pipeline.
 
         The robot only if the model changed, the pipeline only if the estimator's
         settings did (both built here, so that a bad value is refused); ``None`` else.
+        A robot of a new structure whose kernels are not compiled yet comes with
+        numpy kernels, and as ``pending`` with the compiled ones, to be built off
+        the executor thread (:meth:`_apply`).
         """
         settings = validate_settings(values)
         description.check_source(values)
         if not self.started:
             robot_source.payload(values)
-            return settings, None, None
-        source = None
+            return Built(settings)
+        source = pending = None
         if model_changed:
             source = robot_source.from_parameters(self._with_description(values),
                                                   ignored=(*NODE_SETTINGS, *RCLPY_PARAMETERS))
@@ -313,6 +354,10 @@ class InverseDynamicsNode(Node):
                 raise ConfigError(
                     'the change would add or remove the friction output topic: restart the '
                     'node with friction set (a tiny value keeps the topic) to change that')
+            if not kernels_ready(model.chain):
+                pending = source
+                source = dataclasses.replace(source, model=RobotModel(
+                    model.chain, model.tip_link, compiled=False))
         else:
             robot_source.payload(values)
         # Every setting but these few configures the pipeline (the estimator).
@@ -320,33 +365,79 @@ class InverseDynamicsNode(Node):
                                 if name not in _NOT_PIPELINE)
         pipeline = (self._new_pipeline(source.model if source else self.model, settings)
                     if estimator_changed else None)
-        return settings, source, pipeline
+        return Built(settings, source, pipeline, pending)
 
     def _apply(self, change: parameters.Change) -> None:
         """Install a validated parameter change (in the executor thread, between samples)."""
-        settings, source, pipeline = change.built
+        built = change.built
         if not self.started:
-            self.settings = settings
+            self.settings = built.settings
             return
         old = self.pipeline
-        if source is not None:
-            self.source, self.model = source, source.model
-        if pipeline is not None:
+        self._generation += 1
+        if built.source is not None:
+            self.source, self.model = built.source, built.source.model
+        if built.pipeline is not None:
+            pipeline = built.pipeline
             pipeline.dropped, pipeline.restarts = old.dropped, old.restarts
             pipeline.warming, pipeline.processed = old.warming, old.processed
             self.pipeline = pipeline
             if self.effort is not None:
                 self.effort.stage = pipeline.external
         else:   # the estimators keep their state: the next sample uses the new model
-            old.model = self.model
-            if old.external is not None:
-                old.external.model = self.model
-        self.settings = settings
+            self._use_model(self.model)
+        self.settings = built.settings
         self.get_logger().info(
             f'parameters changed at runtime: {", ".join(change.names)}'
             + (f'; model rebuilt ({self.source_text()}, payload {self.payload_text()})'
-               if source is not None else '')
-            + ('; estimators restarted' if pipeline is not None else ''))
+               if built.source is not None else '')
+            + ('; estimators restarted' if built.pipeline is not None else '')
+            + ('; numpy kernels until the new structure is compiled'
+               if built.pending is not None else ''))
+        if built.pending is not None:
+            self._compile(built.pending)
+
+    def _use_model(self, model: RobotModel) -> None:
+        """Hand ``model`` to the running pipeline and its effort stage (their state kept)."""
+        self.pipeline.model = model
+        if self.pipeline.external is not None:
+            self.pipeline.external.model = model
+
+    def _compile(self, pending: robot_source.RobotSource) -> None:
+        """
+        Compile the kernels of ``pending`` in a thread; install it when they are ready.
+
+        The thread only compiles (and loads) the library; a timer of the node, in
+        the executor thread, installs the model between two samples, unless a
+        later change came first.
+        """
+        generation = self._generation
+
+        def compile_kernels() -> None:
+            try:
+                pending.model.load_kernels()
+            finally:
+                self._compiled = (generation, pending)
+
+        threading.Thread(target=compile_kernels, name='prr_dynamics_compile', daemon=True).start()
+        if self._compile_timer is None:
+            self._compile_timer = self.create_timer(COMPILE_POLL, self._install_compiled)
+
+    def _install_compiled(self) -> None:
+        """Timer callback: install a model whose kernels a thread has compiled."""
+        ready, self._compiled = self._compiled, None
+        if ready is None:
+            return
+        generation, source = ready
+        if generation == self._generation:
+            self.source, self.model = source, source.model
+            self._use_model(source.model)
+            self.get_logger().info(
+                'compiled kernels of the new robot installed' if source.model.compiled
+                else 'the new robot keeps the numpy kernels (compilation failed: see above)')
+        self._compile_timer.cancel()
+        self.destroy_timer(self._compile_timer)
+        self._compile_timer = None
 
     def model_name(self) -> str:
         """Name of the robot (the URDF's, or ``PRR``)."""
@@ -394,6 +485,8 @@ class InverseDynamicsNode(Node):
             if recorder is not None:
                 for connection, output in zip(self._recordings, outputs):
                     recorder.write_serialized(connection, output, received)
+            if self._coriolis is not None:
+                self._publish_coriolis(result, recorder, received if recorder else 0)
             if result.external is not None:
                 self.effort.publish(message.sec, message.nanosec, message.frame_id, result,
                                     received if recorder is not None else 0)
@@ -406,6 +499,15 @@ class InverseDynamicsNode(Node):
                             f'between measured and estimated velocities); '
                             f'{self._restarts} restarts so far', warning=False)
         self.diagnostics.record(started, stamp, time.monotonic_ns())
+
+    def _publish_coriolis(self, result: live.LiveSample, recorder: BagRecorder | None,
+                          received: int) -> None:
+        """Publish (and record) C(q, q̇) of a sample on ``~/coriolis_matrix``."""
+        publisher, connection = self._coriolis
+        data = self.encoder.encode_matrix(self.model.coriolis_values(result.q, result.qd))
+        publisher.publish(data)
+        if recorder is not None:
+            recorder.write_serialized(connection, data, received)
 
     def _warn(self, reason: schema.Drop, message: DecodedJointState) -> None:
         detail = ''

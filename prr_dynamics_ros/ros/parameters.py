@@ -55,6 +55,8 @@ DESCRIPTIONS: dict[str, tuple[str, str, Any, Any]] = {
                          'N·s/m or N·m·s/rad', None, None),
     'friction.coulomb': ('Coulomb friction per joint (>= 0), the friction term',
                          'N or N·m', None, None),
+    'friction.offset': ('constant offset per joint (either sign; a sensor or motor bias), '
+                        'in the friction term', 'N or N·m', None, None),
     **{f'{link}.{key}': (f'PRR {link}: {text}', unit, low, high)
        for link in LINKS for key, (text, unit, low, high) in _LINK.items()},
     'payload.mass': ('mass of a payload rigidly attached to the tip link (0 = none), added '
@@ -90,6 +92,9 @@ DESCRIPTIONS: dict[str, tuple[str, str, Any, Any]] = {
                                  'file (urdf_file) (read at start)', '', None, None),
     'tool_wrench_timeout': ('a ~/tool_wrench older than this stops being applied (> 0)', 's',
                             0.0, _INF),
+    'publish_coriolis_matrix': ('also publish ~/coriolis_matrix, C(q, q̇) of the Christoffel '
+                                'symbols (Float64MultiArray, row-major, as ~/mass_matrix; '
+                                'read at start)', '', None, None),
     'estimator': ('q̇, q̈ estimator: kalman (steady-state Kalman filter, the default) or '
                   'finite_difference (doc/estimation.md)', '', None, None),
     'position_resolution': ('Kalman filter: encoder resolution, one or one per joint '
@@ -119,7 +124,8 @@ DESCRIPTIONS: dict[str, tuple[str, str, Any, Any]] = {
 }
 #: Parameters that only take effect at start: a change is refused with this reason.
 READ_AT_START = ('input_qos_depth', 'output_qos_depth', 'record_bag', 'record_storage',
-                 'executor', 'robot_description_source', *EFFORT_SETTINGS)
+                 'executor', 'robot_description_source', 'publish_coriolis_matrix',
+                 *EFFORT_SETTINGS)
 #: Parameters whose change rebuilds the robot model.
 MODEL_PARAMETERS = frozenset((*ROBOT_PARAMETERS, *URDF_PARAMETERS, *PAYLOAD_PARAMETERS))
 

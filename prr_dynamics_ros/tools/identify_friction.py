@@ -10,8 +10,9 @@ torques held from their stamp to the next sample.  Prints each coefficient
 with its standard error and the fit's R² and RMS;
 ``--output FILE.yaml`` writes a params file that ``--params-file`` (the
 node) and ``--config`` (the offline tools) accept: the robot's parameters
-with ``friction.viscous`` and ``friction.coulomb`` replaced (for a URDF
-robot they override the URDF's ``<dynamics>``).
+with ``friction.viscous`` and ``friction.coulomb`` (and with ``--offset``
+``friction.offset``) replaced (for a URDF robot they override the URDF's
+``<dynamics>``).
 
 Exit codes: 0 done, 1 bad or unreadable input (or a motion that does not
 separate the coefficients), 2 bad usage or config.
@@ -72,13 +73,22 @@ def robot_parameters(args: argparse.Namespace) -> dict[str, Any]:
     return values
 
 
-def params_file(parameters: Mapping[str, Any], fits: Sequence[FrictionFit]) -> str:
-    """Return the params file: ``parameters`` with the fitted friction (negative values: 0)."""
+def params_file(parameters: Mapping[str, Any], fits: Sequence[FrictionFit],
+                offset: bool = False) -> str:
+    """
+    Return the params file: ``parameters`` with the fitted friction.
+
+    Negative viscous and Coulomb fits are written as 0; with ``offset`` the
+    fitted offsets are written too (``friction.offset``, either sign).
+    """
     values = dict(parameters)
     values['friction.viscous'] = [round(max(0.0, f.viscous), 6) for f in fits]
     values['friction.coulomb'] = [round(max(0.0, f.coulomb), 6) for f in fits]
+    if offset:
+        values['friction.offset'] = [round(f.offset, 6) for f in fits]
     header = ('# Friction identified by identify_friction (viscous [N s/m, N m s/rad], '
-              'Coulomb [N, N m]; negative fits written as 0)\n')
+              'Coulomb [N, N m]' + (', offset [N, N m]' if offset else '')
+              + '; negative viscous and Coulomb fits written as 0)\n')
     return header + yaml.safe_dump({NODE_NAME: {'ros__parameters': nest(values)}},
                                    sort_keys=False, default_flow_style=None)
 
@@ -165,7 +175,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         units = [force_unit(joint.type) for joint in model.chain.joints]
         print(table(model.joint_names, units, fits, args.offset))
         if args.output is not None:
-            staged.file(args.output).write_text(params_file(parameters, fits),
+            staged.file(args.output).write_text(params_file(parameters, fits, args.offset),
                                                 encoding='utf-8')
 
     code = write_outputs(PROG, work, (BagError, ConfigError, OSError))
