@@ -175,7 +175,7 @@ def test_composite_bodies_agree_with_newton_euler_passes():
 
 
 def _python_kernel(count: int, build) -> PythonKernel:
-    """The Python/numpy kernel of ``build`` over ``count`` inputs x0, x1, ... (no parameters)."""
+    """Return the Python/numpy kernel of ``build`` over ``count`` inputs (no parameters)."""
     return PythonKernel(trace_kernel('test', [('x', count)], 0, lambda x, p: build(*x)))
 
 

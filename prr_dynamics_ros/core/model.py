@@ -64,7 +64,7 @@ class RobotModel:
 
     @property
     def _dynamics(self) -> InverseDynamics:
-        """The ``dynamics`` kernel with this robot's parameters, made at its first use."""
+        """Return the ``dynamics`` kernel with this robot's parameters, made at first use."""
         dynamics = self._inverse_dynamics
         if dynamics is None:
             dynamics = self._inverse_dynamics = InverseDynamics(self.chain, self._compiled)
@@ -81,7 +81,7 @@ class RobotModel:
 
     @property
     def kernels(self) -> StructureKernels:
-        """The kernels of this robot's structure (shared by every model of that structure)."""
+        """Return the kernels of this robot's structure (shared by all its models)."""
         return structure_kernels(self.chain, self._compiled)
 
     @property
@@ -99,7 +99,7 @@ class RobotModel:
     @property
     def friction_parameters(self) -> np.ndarray:
         """
-        The friction coefficients (3·n,): all viscous, then all Coulomb, then all offsets.
+        Return the friction coefficients (3·n,): all viscous, all Coulomb, all offsets.
 
         friction_i = viscous_i·q̇_i + Coulomb_i·sign(q̇_i) + offset_i (N·s/m or
         N·m·s/rad; N or N·m), the columns of :meth:`friction_regressor`.

@@ -88,6 +88,16 @@ def default_config_path() -> Path:
     return package_file('config/prr.yaml')
 
 
+def package_defaults() -> dict[str, Any]:
+    """Return the parameters of ``config/prr.yaml`` (read once per process; a new dict)."""
+    return dict(_package_defaults(default_config_path()))
+
+
+@functools.lru_cache(maxsize=4)
+def _package_defaults(path: Path) -> dict[str, Any]:
+    return read_parameters(path)
+
+
 def read_parameters(path: str | os.PathLike) -> dict[str, Any]:
     """
     Read the ``inverse_dynamics`` (or ``/**``) section of a ROS 2 params file.

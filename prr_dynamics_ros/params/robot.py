@@ -14,6 +14,7 @@ URDF-only parameters must keep their defaults.  No ROS imports here.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import os
 from dataclasses import dataclass
@@ -25,8 +26,8 @@ from ..core.errors import ConfigError, UrdfError
 from ..core.model import RobotModel
 from ..core.robot import urdf
 from ..core.robot.chain import Link, with_payload
-from .files import (default_config_path, flatten, package_file, PACKAGE, read_parameters,
-                    share_directory)
+from .files import (default_config_path, flatten, package_defaults, package_file, PACKAGE,
+                    read_parameters, share_directory)
 from .node import node_only_parameters
 from .prr import chain_of, FRICTION_KINDS, friction_values, ROBOT_PARAMETERS, validate_parameters
 from .values import inertia_tensor, number, numbers
@@ -210,14 +211,38 @@ def from_parameters(values: Mapping[str, Any], ignored: Collection[str] = ()) ->
             raise ConfigError(f'urdf_file: {error}') from None
         location = value if resolved == value else f'{value} = {resolved}'
     try:
-        chain = urdf.urdf_chain(value if source == 'robot_description' else resolved,
-                                root_link=root or None, tip_link=tip or None,
-                                gravity=gravity, fixed_joints=fixed)
+        chain = _parsed(value if source == 'robot_description' else resolved,
+                        root or None, tip or None, tuple(gravity), fixed)
     except ConfigError as error:
         raise ConfigError(f'{source}: {error}') from None
     chain = _with_friction(chain, values)
     model = RobotModel(with_payload(chain.chain, load), tip_link=chain.links[-1][0])
     return RobotSource(model, source, location, chain, fixed, load)
+
+
+def _parsed(source: str, root: str | None, tip: str | None, gravity: tuple[float, ...],
+            fixed: tuple[str, ...]) -> urdf.UrdfChain:
+    """
+    Return :func:`urdf.urdf_chain` of URDF text or a file, parsed once while it is unchanged.
+
+    A runtime change of the payload or friction rebuilds the robot without
+    parsing the URDF again; a file is parsed again when its size or time changes.
+    """
+    stamp = None
+    if not source.lstrip('\ufeff \t\r\n').startswith('<'):
+        try:
+            status = os.stat(source)
+            stamp = (status.st_size, status.st_mtime_ns)
+        except OSError:
+            stamp = None   # urdf_chain says what is wrong
+    return _parse(source, stamp, root, tip, gravity, fixed)
+
+
+@functools.lru_cache(maxsize=8)
+def _parse(source: str, stamp: tuple | None, root: str | None, tip: str | None,
+           gravity: tuple[float, ...], fixed: tuple[str, ...]) -> urdf.UrdfChain:
+    return urdf.urdf_chain(source, root_link=root, tip_link=tip, gravity=gravity,
+                           fixed_joints=fixed)
 
 
 def _with_friction(chain: urdf.UrdfChain, values: Mapping[str, Any]) -> urdf.UrdfChain:
@@ -230,7 +255,7 @@ def _with_friction(chain: urdf.UrdfChain, values: Mapping[str, Any]) -> urdf.Urd
     declares when the parameter is not set) or ``[]`` leaves the URDF's values
     (no offset: URDF has none).
     """
-    defaults = read_parameters(default_config_path())
+    defaults = package_defaults()
     joints = list(chain.chain.joints)
     for kind, attribute in zip(FRICTION_KINDS, ('damping', 'friction', 'offset')):
         name = f'friction.{kind}'

@@ -135,7 +135,7 @@ def wrench_torque(chain: SerialChain, q: ArrayLike, force: ArrayLike, moment: Ar
 
 def tip_jacobian(chain: SerialChain, q: Sequence[Scalar]) -> list[Scalar]:
     """
-    The geometric Jacobian of the tip (the origin of link n) in link n's frame, over scalars.
+    Return the tip's geometric Jacobian (origin of link n, in its frame), over scalars.
 
     As :func:`geometric_jacobian` rotated into that frame (Pinocchio's LOCAL),
     written over scalars so that it is traced into a kernel (one sample, the

@@ -125,7 +125,7 @@ def forward_pass(links: Sequence[NewtonEulerLink], qd: Sequence[Scalar], qdd: Se
 
 def link_wrench(m: Scalar, h: Vec, inertia: Mat, w: Vec, dw: Vec, ddp: Vec) -> tuple[Vec, Vec]:
     """
-    The force and the moment about O_i that move one link: its own share of (7.112)–(7.113).
+    Return the force and the moment about O_i that move one link alone (7.112)–(7.113).
 
     m p̈ + ω̇ × h + ω × (ω × h), and I ω̇ + ω × (I ω) + h × p̈, for mass ``m``,
     first moment ``h`` and inertia ``inertia`` about O_i.
