@@ -16,9 +16,6 @@ import pytest
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
 os.environ.setdefault('MPLBACKEND', 'Agg')
-# The numpy kernels unless asked otherwise (see kernel_cache), already for the models
-# that test modules build at import.
-os.environ.setdefault('PRR_DYNAMICS_COMPILE', '0')
 
 # A shell without job control starts background commands with SIGINT ignored, and
 # children inherit that: the tests that interrupt a child would see it run on. They
@@ -110,16 +107,24 @@ def peers():
 @pytest.fixture(scope='session', autouse=True)
 def kernel_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """
-    One compiled-kernel cache per test run; the numpy kernels unless asked otherwise.
+    One compiled-kernel cache per test run, for this process and every one it starts.
 
-    Each distinct robot costs seconds to compile: the suite runs the numpy
-    kernels by default and ``test_compiled.py`` the compiled ones, each robot
-    compiled once per run into this cache (``PRR_DYNAMICS_COMPILE=1 make test``
-    runs the whole suite compiled).  Set before any process is started.
+    The suite runs the default configuration, compiled kernels (where a C
+    compiler is installed), each robot structure compiled once per run into
+    this cache; the modules that build many random structures run the numpy
+    kernels (:func:`numpy_kernels`), and ``test_compiled.py`` and
+    ``test_regressor.py`` run both paths against the same oracles.  Set
+    before any process is started.
     """
     cache = tmp_path_factory.mktemp('kernel_cache')
     os.environ['PRR_DYNAMICS_CACHE_DIR'] = str(cache)
     return cache
+
+
+@pytest.fixture
+def numpy_kernels(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Run a test on the numpy kernels (``PRR_DYNAMICS_COMPILE=0``)."""
+    monkeypatch.setenv('PRR_DYNAMICS_COMPILE', '0')
 
 
 @pytest.fixture(autouse=True)

@@ -17,6 +17,10 @@ from prr_dynamics_ros.core.robot.chain import Transform
 from prr_dynamics_ros.core.codegen.tracing import PythonKernel, trace_kernel
 from prr_dynamics_ros.params.robot import load_urdf
 
+# Many random structures: the numpy kernels (test_compiled.py runs the same oracles
+# compiled).
+pytestmark = pytest.mark.usefixtures('numpy_kernels')
+
 GRAVITY = (0.4, -2.0, -9.0)
 NO_GRAVITY = (0.0, 0.0, 0.0)
 

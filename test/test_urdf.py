@@ -15,6 +15,10 @@ from prr_dynamics_ros.core.robot.urdf import describe, rpy_matrix, urdf_chain
 from prr_dynamics_ros.params.robot import load_urdf
 from prr_dynamics_ros.core.errors import UrdfError
 
+# Many random structures: the numpy kernels (test_compiled.py runs the same oracles
+# compiled).
+pytestmark = pytest.mark.usefixtures('numpy_kernels')
+
 REPO = Path(__file__).resolve().parent.parent
 PRR_URDF = REPO / 'urdf' / 'prr.urdf'
 PRR_GRAVITY = (-9.81, 0.0, 0.0)
