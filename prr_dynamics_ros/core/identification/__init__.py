@@ -1,5 +1,6 @@
 """
 The robot's own parameters, from its recordings.
 
+* :mod:`.base`: the base parameters, numerically, for any serial robot.
 * :mod:`.friction`: viscous, Coulomb and offset friction per joint.
 """
