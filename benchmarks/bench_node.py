@@ -339,7 +339,7 @@ def processing(samples: int) -> None:
                     encoder.encode(m.sec, m.nanosec, m.frame_id, result.q, result.qd,
                                    result.terms, result.mass_matrix)
                 times.append(time.perf_counter() - start)
-            kind = 'compiled' if model._dynamics.compiled else 'numpy kernels'
+            kind = 'compiled' if model.compiled else 'numpy kernels'
             print(f'{name}, {kind}, {pipeline.estimator}'
                   f'{", efforts in (external torque)" if efforts else ""}: per-sample '
                   f'processing (decode, estimate, dynamics, encode; {pipeline.processed} of '

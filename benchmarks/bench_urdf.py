@@ -30,7 +30,7 @@ import time
 
 from common import command_startup, compare, machine, startup
 from urdf_oracle import configuration, PANDA, PANDA_FINGERS, pinocchio_model, UR5
-from prr_dynamics_ros.core.codegen.compiled import cache_directory
+from prr_dynamics_ros.core.codegen.cache import cache_directory
 from prr_dynamics_ros.params.robot import load_urdf
 
 ROBOTS = {'UR5 (6 joints)': (UR5, {}),
@@ -51,6 +51,7 @@ def main() -> int:
         variable = VARIABLES[path]
         start = time.perf_counter()
         model = load_urdf(path, gravity=GRAVITY, **options)
+        model.load_kernels()
         print(f'{name}: load_urdf {(time.perf_counter() - start) * 1e3:.0f} ms in this process '
               f'(kernel cache {cache_directory()})')
         pmodel = pinocchio_model(path, GRAVITY, locked=tuple(options.get('fixed_joints', ())))

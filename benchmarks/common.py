@@ -122,9 +122,9 @@ def compare(model, pmodel, samples: int, pinocchio_samples: int, repeats: int,
     The numpy kernels (``PRR_DYNAMICS_COMPILE=0``'s path) are the in-run baseline of
     the compiled ones; the compiled batch runs in its threads (one per core) and in one.
     """
-    from prr_dynamics_ros.core.dynamics.kernels import _threads, InverseDynamics
+    from prr_dynamics_ros.core.dynamics.kernels import batch_threads, InverseDynamics
 
-    fast = model._dynamics
+    fast = InverseDynamics(model.chain)
     slow = InverseDynamics(model.chain, compiled=False)
     q, qd, qdd = states(samples, model.dof)
     count = min(pinocchio_samples, samples)
@@ -132,7 +132,7 @@ def compare(model, pmodel, samples: int, pinocchio_samples: int, repeats: int,
     small = one_joint_model()
     small_q = [qk[:1] for qk in q[:count]]
     peak = peak_rate()
-    threads = _threads() if fast.compiled else 1
+    threads = batch_threads() if fast.compiled else 1
     buffer = fast.buffer(samples)
     # Fresh output arrays (each call allocates, and the kernel's first writes page
     # them in) and one reused buffer (out=, as a chunked caller does), each in the
@@ -189,7 +189,7 @@ sys.path.insert(0, {test!r})
 import prr_dynamics_ros.tools.process_bag  # what the node and process_bag import (scipy too)
 {load}
 model.inverse_dynamics(*[[0.1] * model.dof] * 3)  # the first output
-print(time.perf_counter() - start, model._dynamics.compiled)
+print(time.perf_counter() - start, model.compiled)
 """
 
 
