@@ -149,7 +149,8 @@ def test_outputs_match_core_dynamics(colcon_install, context, processes, peers, 
     assert node.stop() == 0
     log = node.output()
     assert 'Traceback' not in log
-    assert f'(estimator {"kalman" if estimator == "default" else estimator})' in log
+    assert (f'(estimator {"kalman" if estimator == "default" else estimator}, compiled kernels)'
+            in log)
 
 
 def test_permuted_joints_params_file_and_overrides(colcon_install, context, processes, peers,
