@@ -520,3 +520,40 @@ def test_compiled_kalman_step_equals_the_python_loop(monkeypatch, measured):
     assert sum(r is not None for r in fast) > 2900
     assert fast == slow  # to the bit, None (warm-up) alike
     assert all(type(v) is float for r in fast if r is not None for part in r for v in part)
+
+
+@pytest.mark.parametrize('observer', [True, False])
+def test_compiled_effort_step_equals_the_python_forms(monkeypatch, observer):
+    # The observer's update to the bit (the same operations in the same order), the
+    # direct residual, and the tip wrench against numpy's solve of the damped least squares.
+    from prr_dynamics_ros.core.effort.external import contact_wrench
+    from prr_dynamics_ros.core.effort.observer import MomentumObserver
+
+    monkeypatch.setenv(compiled.COMPILE_ENV, '1')
+    model = panda()
+    n = model.dof
+    step = compiled.effort_step(n)
+    assert step is not None
+    python = MomentumObserver(n, gain=40.0)
+    rng = np.random.default_rng(19)
+    t = 0.0
+    for k in range(400):
+        q, qd, qdd = rng.uniform(-2, 2, (3, n))
+        values = model.dynamics_values(q, qd, qdd)
+        terms = [values[i * n:(i + 1) * n] for i in range(5)]
+        mass = values[5 * n:]
+        measured = [v + rng.normal(0, 0.5) for v in terms[0]]
+        jacobian = model.jacobian(q, frame='local')
+        step.inputs[:] = [*mass, *qd, *measured, *terms[2], *terms[3], *terms[4], *terms[0],
+                          *jacobian.ravel()]
+        h = float(rng.uniform(0.5e-3, 1.5e-3))
+        t_next = t + h
+        got = step(t_next - t, k == 0, observer, 40.0, 1e-3)
+        if observer:
+            expected = python.update(t_next, mass, qd, measured, terms[2], terms[3], terms[4])
+            assert got[:n] == expected
+        else:
+            np.testing.assert_array_equal(got[:n], np.array(terms[0]) - measured)
+        np.testing.assert_allclose(got[n:], contact_wrench(jacobian, got[:n], 1e-3),
+                                   rtol=1e-9, atol=1e-9)
+        t = t_next
