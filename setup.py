@@ -33,6 +33,7 @@ setup(
             'symbolic = prr_dynamics_ros.entry:symbolic',
             'compare_effort = prr_dynamics_ros.entry:compare_effort',
             'identify_friction = prr_dynamics_ros.entry:identify_friction',
+            'identify_dynamics = prr_dynamics_ros.entry:identify_dynamics',
         ],
     },
 )

@@ -16,8 +16,8 @@ import os
 import signal
 import sys
 
-from prr_dynamics_ros.tools import (compare_effort, fleet, identify_friction, plot_dynamics,
-                                    process_bag, symbolic)
+from prr_dynamics_ros.tools import (compare_effort, fleet, identify_dynamics, identify_friction,
+                                    plot_dynamics, process_bag, symbolic)
 
 SIGNAL = getattr(signal, 'SIG' + os.environ.get('STOP_SIGNAL', 'INT'))
 LIBRARY = f'import os, time\nos.kill(os.getpid(), {int(SIGNAL)})\ntime.sleep(30)\n'
@@ -38,6 +38,7 @@ TOOLS = {
     'plot_dynamics': (plot_dynamics, [(plot_dynamics, 'plot_bag')]),
     'compare_effort': (compare_effort, [(compare_effort, 'load_effort')]),
     'identify_friction': (identify_friction, [(identify_friction, 'identify')]),
+    'identify_dynamics': (identify_dynamics, [(identify_dynamics, 'load_effort')]),
     'symbolic': (symbolic, [(symbolic, 'derive')]),
 }
 

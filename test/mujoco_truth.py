@@ -72,10 +72,14 @@ def package_model(robot: str) -> RobotModel:
     return load_urdf(urdf, gravity=gravity, fixed_joints=fixed)
 
 
-def mujoco_xml(robot: str) -> str:
-    """Return the robot's URDF for MuJoCo: no visuals, collisions, dynamics; fixed fingers."""
+def mujoco_xml(robot: str, text: str | None = None) -> str:
+    """
+    Return the robot's URDF for MuJoCo: no visuals, collisions, dynamics; fixed fingers.
+
+    ``text``: URDF text to use instead of the robot's file (the same joints).
+    """
     urdf, _, fixed = ROBOTS[robot]
-    root = ET.parse(urdf).getroot()
+    root = ET.parse(urdf).getroot() if text is None else ET.fromstring(text)
     for link in root.iter('link'):
         for tag in ('visual', 'collision'):
             for element in link.findall(tag):
@@ -93,13 +97,20 @@ def mujoco_xml(robot: str) -> str:
     return ET.tostring(root, encoding='unicode')
 
 
-def reference(time: np.ndarray, dof: int, seed: int = 0):
-    """Multi-sine q, q̇, q̈ (N, dof) with content up to 2 Hz, starting from random phases."""
+def reference(time: np.ndarray, dof: int, seed: int = 0, speed: float = SPEED,
+              center: np.ndarray | None = None):
+    """
+    Multi-sine q, q̇, q̈ (N, dof) with content up to 2 Hz, starting from random phases.
+
+    Each frequency's velocity amplitude is ``speed``; the sines are about
+    ``center`` (dof,) + a random offset within ±0.5 (about the offset alone
+    without ``center``).
+    """
     rng = np.random.default_rng(seed)
     omega = 2 * np.pi * np.asarray(FREQUENCIES)
-    amplitude = SPEED / omega
+    amplitude = speed / omega
     phase = rng.uniform(0, 2 * np.pi, (dof, len(omega)))
-    offset = rng.uniform(-0.5, 0.5, dof)
+    offset = rng.uniform(-0.5, 0.5, dof) + (0.0 if center is None else np.asarray(center))
     angle = omega * time[:, None, None] + phase
     q = offset + (amplitude * np.sin(angle)).sum(-1)
     qd = (amplitude * omega * np.cos(angle)).sum(-1)
@@ -109,7 +120,9 @@ def reference(time: np.ndarray, dof: int, seed: int = 0):
 
 def simulate(robot: str, duration: float = 20.0, rate: float = 1000.0, substeps: int = 8,
              seed: int = 0, bandwidth: float = 5.0, continuous: bool = False,
-             damping: np.ndarray | None = None, coulomb: np.ndarray | None = None) -> Run:
+             damping: np.ndarray | None = None, coulomb: np.ndarray | None = None,
+             speed: float = SPEED, center: np.ndarray | None = None,
+             urdf: str | None = None, compensate: bool = False) -> Run:
     """
     Simulate ``robot`` tracking :func:`reference` for ``duration`` s.
 
@@ -122,11 +135,17 @@ def simulate(robot: str, duration: float = 20.0, rate: float = 1000.0, substeps:
     ``damping`` b and ``coulomb`` c (n,) add the friction torque
     −(b·q̇ + c·sign(q̇)) at every step (``Run.friction``: its value at each
     sample, ``Run.torque`` the motor torque).  q̈ at a sample is the
-    acceleration under the torques applied from it.
+    acceleration under the torques applied from it.  ``speed`` and
+    ``center`` shape the reference (:func:`reference`); ``urdf`` (text)
+    replaces the robot's URDF (the same joints, other inertials).  With
+    ``compensate`` the controller adds the friction of the simulator's own q̇
+    to its torque (a torque loop that knows its friction; the joints then
+    never stick at a reversal, where an uncompensated light joint sticks
+    until the PD torque overcomes its Coulomb friction).
     """
     import mujoco
 
-    model = mujoco.MjModel.from_xml_string(mujoco_xml(robot))
+    model = mujoco.MjModel.from_xml_string(mujoco_xml(robot, urdf))
     _, gravity, _ = ROBOTS[robot]
     model.opt.gravity[:] = gravity
     model.opt.timestep = 1.0 / rate / substeps
@@ -147,7 +166,7 @@ def simulate(robot: str, duration: float = 20.0, rate: float = 1000.0, substeps:
     count = int(round(duration * rate))
     time = np.arange(count) / rate
     q_ref, qd_ref, qdd_ref = reference(np.arange(count * substeps) / (rate * substeps),
-                                       len(names), seed)
+                                       len(names), seed, speed, center)
     b = np.zeros(len(names)) if damping is None else np.asarray(damping, dtype=float)
     c = np.zeros(len(names)) if coulomb is None else np.asarray(coulomb, dtype=float)
     data = mujoco.MjData(model)
@@ -165,11 +184,12 @@ def simulate(robot: str, duration: float = 20.0, rate: float = 1000.0, substeps:
             mujoco.mj_inverse(model, data)
             torque = data.qfrc_inverse[dofs].copy()
         friction = b * qd + c * np.sign(qd)
-        data.qfrc_applied[dofs] = torque - friction
+        motor = torque + friction if compensate else torque
+        data.qfrc_applied[dofs] = motor - friction
         if i == 0:
             mujoco.mj_forward(model, data)
             out['q'][k], out['qd'][k], out['qdd'][k] = q, qd, data.qacc[dofs]
-            out['torque'][k], out['friction'][k] = torque, friction
+            out['torque'][k], out['friction'][k] = motor, friction
         mujoco.mj_step(model, data)
     return Run(robot, names, types, time, **out)
 

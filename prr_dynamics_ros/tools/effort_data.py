@@ -46,7 +46,8 @@ class EffortData:
 
     ``measured`` is the total joint torque (gravity added back for
     ``gravity_compensated`` efforts), (N, n) in model order, N or N·m.
-    ``dropped`` counts the dropped samples by reason.
+    ``dropped`` counts the dropped samples by reason; ``repeated`` the
+    samples left out as repeats of the one before (``drop_repeated``).
     """
 
     time: np.ndarray
@@ -57,12 +58,18 @@ class EffortData:
     measured: np.ndarray
     messages: int
     dropped: Counter
+    repeated: int = 0
 
 
-def load_effort(path: str | Path, topic: str, model: RobotModel, effort_kind: str = 'total'
-                ) -> EffortData:
+def load_effort(path: str | Path, topic: str, model: RobotModel, effort_kind: str = 'total',
+                drop_repeated: bool = False) -> EffortData:
     """
     Read ``topic`` of bag ``path`` and return its samples with efforts.
+
+    With ``drop_repeated``, a sample whose positions and efforts all equal
+    the sample's before (a driver that publishes its last values again, on
+    a new stamp, when no new ones came: a held sample) is left out before
+    q̇ and q̈ are estimated, as its stamp is not the time of its values.
 
     Raises :class:`BagError` for a bad bag or topic, and when fewer than 10
     usable samples carry efforts for every model joint.
@@ -98,10 +105,19 @@ def load_effort(path: str | Path, topic: str, model: RobotModel, effort_kind: st
                        + (f'; dropped: {dict(dropped)}' if dropped else ''))
     q = np.concatenate(positions)
     flags = np.concatenate(measured_flags)
+    effort = np.concatenate(efforts)
+    velocity = np.concatenate(velocities)
+    repeated = 0
+    if drop_repeated:
+        fresh = np.ones(len(q), bool)
+        fresh[1:] = np.any(q[1:] != q[:-1], axis=1) | np.any(effort[1:] != effort[:-1], axis=1)
+        repeated = int(np.count_nonzero(~fresh))
+        stamp_ns, q, flags, effort, velocity = (x[fresh] for x in (stamp_ns, q, flags, effort,
+                                                                    velocity))
     resolution = encoder_resolution([joint.type for joint in model.chain.joints])
-    qd, qdd = estimate_derivatives(stamp_ns, q, np.concatenate(velocities), flags,
+    qd, qdd = estimate_derivatives(stamp_ns, q, velocity, flags,
                                    position_resolution=resolution)
     dynamics = model.inverse_dynamics(q, qd, qdd)
-    measured = measured_total_torque(np.concatenate(efforts), dynamics.gravity, effort_kind)
+    measured = measured_total_torque(effort, dynamics.gravity, effort_kind)
     return EffortData((stamp_ns - stamp_ns[0]) * 1e-9, q, qd, qdd, dynamics, measured,
-                      messages, dropped)
+                      messages, dropped, repeated)
