@@ -140,15 +140,13 @@ def consistent_fit(a: ArrayLike, b: ArrayLike, weights: ArrayLike, nominal: Arra
     priors = [prior_pseudo_inertia(nominal[PER_BODY * i:PER_BODY * (i + 1)])
               for i in range(bodies)]
     # x = scale·y with y of order 1: the bodies' parameters scaled by their prior's size,
-    # the others by the size of their columns; the data term divided by its size
-    size = max(float(np.linalg.norm(target)), 1e-300)
+    # the others by the size of their columns (a unit noise in the weighted equations)
     norms = np.linalg.norm(weighted[:, PER_BODY * bodies:], axis=0)
     scale = np.concatenate([*(_body_scale(prior) for prior in priors),
-                            size / np.where(norms > 0, norms, size)])
+                            1.0 / np.where(norms > 0, norms, 1.0)])
     y = cp.Variable(unknowns)
     x = cp.multiply(scale, y)
-    objective = cp.sum_squares((r[:unknowns, :unknowns] * scale) @ y
-                               - r[:unknowns, unknowns]) / size ** 2
+    objective = cp.sum_squares((r[:unknowns, :unknowns] * scale) @ y - r[:unknowns, unknowns])
     constraints = []
     for i, prior in enumerate(priors):
         j = _pseudo_inertia_expression(x, i)
@@ -156,7 +154,7 @@ def consistent_fit(a: ArrayLike, b: ArrayLike, weights: ArrayLike, nominal: Arra
         constraints.append(j >> margin * np.eye(4))
         if prior_weight > 0:
             inverse = np.linalg.inv(prior)
-            objective += prior_weight / size ** 2 * (cp.trace(inverse @ j) - cp.log_det(j))
+            objective += prior_weight * (cp.trace(inverse @ j) - cp.log_det(j))
     if len(nonnegative):
         constraints.append(y[list(nonnegative)] >= 0)
     problem = cp.Problem(cp.Minimize(objective), constraints)

@@ -40,6 +40,9 @@ IDENTIFIED = 0.1
 ROWS_PER_UNKNOWN = 3
 #: Usable windows each joint needs.
 MIN_WINDOWS = 10
+#: The noise σ_j assumed is at least this fraction of the RMS of joint j's torque (exact
+#: data would otherwise weigh the equations so far above the prior that no solver sees it).
+NOISE_FLOOR = 1e-3
 
 
 @dataclass(frozen=True)
@@ -76,15 +79,14 @@ class DynamicsFit:
     status: str
 
 
-def _noise(residual: np.ndarray, joint: np.ndarray, n: int, unknowns: int) -> np.ndarray:
-    """Return σ_j of each joint's rows, corrected for the unknowns fitted (shared by all rows)."""
+def _noise(residual: np.ndarray, joint: np.ndarray, n: int, unknowns: int,
+           floor: np.ndarray) -> np.ndarray:
+    """Return σ_j of each joint's rows, corrected for the unknowns fitted, at least ``floor``."""
     rows = len(residual)
     correction = rows / max(rows - unknowns, 1)
     sums = np.bincount(joint, residual ** 2, minlength=n)
     counts = np.bincount(joint, minlength=n)
-    sigma = np.sqrt(correction * sums / np.maximum(counts, 1))
-    positive = sigma[sigma > 0]
-    return np.maximum(sigma, 1e-9 * positive.max() if positive.size else 1e-12)
+    return np.maximum(np.sqrt(correction * sums / np.maximum(counts, 1)), floor)
 
 
 def _weighted_least_squares(a: np.ndarray, b: np.ndarray, weights: np.ndarray):
@@ -147,10 +149,11 @@ def fit_dynamics(model: Any, equations: Equations, prior_weight: float = PRIOR_W
                          f'{ROWS_PER_UNKNOWN * unknowns}; record longer or faster')
     reduced = a[:, columns]
     spread = np.sqrt(np.bincount(joint, b ** 2, minlength=n) / counts)
-    weights = 1.0 / np.maximum(spread, 1e-9 * spread.max())[joint]
+    floor = NOISE_FLOOR * np.maximum(spread, 1e-6 * spread.max())
+    weights = 1.0 / (floor / NOISE_FLOOR)[joint]
     for _ in range(2):
         _, residual, errors, condition = _weighted_least_squares(reduced, b, weights)
-        weights = 1.0 / _noise(residual, joint, n, unknowns)[joint]
+        weights = 1.0 / _noise(residual, joint, n, unknowns, floor)[joint]
     nominal = model.inertial_parameters
     viscous_coulomb = PER_BODY * n + np.arange(2 * n)
     solution = consistent_fit(a, b, weights, nominal, prior_weight, viscous_coulomb)
@@ -160,7 +163,7 @@ def fit_dynamics(model: Any, equations: Equations, prior_weight: float = PRIOR_W
     identified = base_errors <= IDENTIFIED * _sizes(base, values, nominal_beta, nominal)
     return DynamicsFit(
         inertial=inertial, friction=solution.parameters[PER_BODY * n:],
-        noise=_noise(solution.residual, joint, n, unknowns), base=base,
+        noise=_noise(solution.residual, joint, n, unknowns, 0.0), base=base,
         base_values=values, base_nominal=nominal_beta, base_errors=base_errors,
         identified=identified, friction_errors=errors[base.rank:], condition=condition,
         rows=counts, solver=solution.solver, status=solution.status)
