@@ -24,8 +24,8 @@ from prr_dynamics_ros.core.identification.consistent import consistent_fit
 from prr_dynamics_ros.core.identification.dynamics import fit_dynamics
 from prr_dynamics_ros.core.identification.equations import window_equations
 from prr_dynamics_ros.core.live import LivePipeline, LiveSample
-from prr_dynamics_ros.core.robot.inertial import (body_names, chain_parameters, inconsistency,
-                                                   pseudo_inertia)
+from prr_dynamics_ros.core.robot.inertial import (
+    body_names, chain_parameters, inconsistency, pseudo_inertia)
 from prr_dynamics_ros.core.robot.urdf import urdf_chain
 from prr_dynamics_ros.core.robot.urdf_writer import with_inertials
 from prr_dynamics_ros.tools import identify_dynamics

@@ -112,8 +112,8 @@ def load_effort(path: str | Path, topic: str, model: RobotModel, effort_kind: st
         fresh = np.ones(len(q), bool)
         fresh[1:] = np.any(q[1:] != q[:-1], axis=1) | np.any(effort[1:] != effort[:-1], axis=1)
         repeated = int(np.count_nonzero(~fresh))
-        stamp_ns, q, flags, effort, velocity = (x[fresh] for x in (stamp_ns, q, flags, effort,
-                                                                    velocity))
+        columns = (stamp_ns, q, flags, effort, velocity)
+        stamp_ns, q, flags, effort, velocity = (x[fresh] for x in columns)
     resolution = encoder_resolution([joint.type for joint in model.chain.joints])
     qd, qdd = estimate_derivatives(stamp_ns, q, velocity, flags,
                                    position_resolution=resolution)
