@@ -12,7 +12,7 @@ export PYTHONPATH := $(CURDIR)$(if $(PYTHONPATH),:$(PYTHONPATH))
 export MPLBACKEND := Agg
 
 .PHONY: demo test benchmark bench-core bench-urdf bench-process-bag bench-node bench-accuracy \
-	bench-effort bench-fleet clean
+	bench-effort bench-fleet bench-identification clean
 
 $(STAMP): requirements.txt requirements-test.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -29,7 +29,7 @@ test: $(STAMP)
 # Benchmarks are run by hand; each prints its figures and the ratio to a
 # baseline measured in the same run. `make benchmark` runs all of them.
 benchmark: bench-core bench-urdf bench-process-bag bench-node bench-accuracy bench-effort \
-	bench-fleet
+	bench-fleet bench-identification
 
 bench-core: $(STAMP)
 	$(PY) benchmarks/bench_core.py
@@ -51,6 +51,9 @@ bench-effort: $(STAMP)
 
 bench-fleet: $(STAMP)
 	$(PY) benchmarks/bench_fleet.py
+
+bench-identification: $(STAMP)
+	$(PY) benchmarks/bench_identification.py
 
 clean:
 	rm -rf $(VENV) build install log output .pytest_cache

@@ -235,7 +235,7 @@ THRESHOLDS = [3.0, 3.0, 3.0, 3.0, 1.5, 1.5, 1.0]
 @pytest.fixture(scope='module')
 def panda_recordings(tmp_path_factory):
     """
-    A Panda's training and validation bags (MuJoCo), and the URDF with CAD errors.
+    Simulate a Panda's training and validation bags (MuJoCo); write the URDF with CAD errors.
 
     The training bag has irregular stamps and held samples; the validation
     bag not (the live estimator's own errors at gaps and held samples, which
