@@ -90,7 +90,13 @@ def _noise(residual: np.ndarray, joint: np.ndarray, n: int, unknowns: int,
 
 
 def _weighted_least_squares(a: np.ndarray, b: np.ndarray, weights: np.ndarray):
-    """Return x, the unweighted residual and the covariance of x (σ̂² (AᵀWA)⁺)."""
+    """
+    Return x, the unweighted residual, x's standard errors and the condition number.
+
+    The standard errors are those of σ̂²(AᵀWA)⁺ (``inf`` along directions the
+    rows do not determine); the condition number is of the weighted rows with
+    unit-norm columns.
+    """
     weighted = a * weights[:, None]
     scale = np.linalg.norm(weighted, axis=0)
     scale[scale == 0] = 1.0
