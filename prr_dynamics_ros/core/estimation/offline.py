@@ -163,6 +163,22 @@ def polynomial_kernels(offsets: Sequence[int], width: int, degree: int, ratio: f
     return out
 
 
+def fft_size(count: int) -> int:
+    """Return the smallest 2^a·3^b·5^c ≥ ``count``: lengths numpy's FFT transforms fastest."""
+    best = 1 << max(0, count - 1).bit_length()
+    five = 1
+    while five < best:
+        three = five
+        while three < best:
+            size = three
+            while size < count:
+                size *= 2
+            best = min(best, size)
+            three *= 3
+        five *= 5
+    return best
+
+
 def _lagrange4(nodes: np.ndarray, points: np.ndarray, first: np.ndarray) -> np.ndarray:
     """Weights (len(points), 4) of cubic interpolation through nodes[first .. first+3]."""
     x = nodes[first[:, None] + np.arange(4)]
@@ -435,16 +451,8 @@ class ChunkedDerivatives:
         nodes = np.clip(nodes, 0, rows - 4)
         sources = [segment.q] + ([segment.qd] if segment.measured else [])
         on_grid = _interpolate(t, sources, grid, nodes)
-        qd_grid = np.empty((k_hi - k_lo + 1, self.dof))
-        qdd_grid = np.empty_like(qd_grid)
         ratios = self.ratio if segment.measured else np.zeros(self.dof)
-        for ratio in np.unique(ratios):
-            joints = np.flatnonzero(ratios == ratio)
-            kernel = self._kernel(width, period, float(ratio))
-            for k_row, derivative in ((qd_grid, 0), (qdd_grid, 1)):
-                k_row[:, joints] = self._apply(kernel, derivative,
-                                               [x[:, joints] for x in on_grid],
-                                               g_lo, k_lo, k_hi, half, top)
+        qd_grid, qdd_grid = self._fits(width, period, ratios, on_grid, g_lo, k_lo, k_hi, top)
         cells = np.arange(k_lo, k_hi + 1) * period
         back = first - k_lo
         qd, qdd = _interpolate(cells, [qd_grid, qdd_grid], t[lo:hi], back)
@@ -455,34 +463,51 @@ class ChunkedDerivatives:
             keep = int(np.searchsorted(t, grid_from * period)) - 2
             segment.trim(max(0, min(keep, segment.done)))
 
-    @staticmethod
-    def _apply(kernel: np.ndarray, derivative: int, on_grid: list[np.ndarray], g_lo: int,
-               k_lo: int, k_hi: int, half: int, top: int | None) -> np.ndarray:
-        """Return q̇ (``derivative`` 0) or q̈ (1) at grid k_lo .. k_hi (values from g_lo)."""
-        from scipy.signal import oaconvolve  # here: scipy.signal takes ~1 s to import, and
-        # every tool imports this module (through the node settings) for its constants
-        width = 2 * half + 1
-        out = np.empty((k_hi - k_lo + 1, on_grid[0].shape[1]))
+    def _fits(self, width: int, period: float, ratios: np.ndarray, on_grid: list[np.ndarray],
+              g_lo: int, k_lo: int, k_hi: int, top: int | None) -> np.ndarray:
+        """
+        Return q̇ and q̈ of the fits at grid points k_lo .. k_hi: shape (2, K, n).
+
+        ``on_grid``: q (and the measured q̇) on the grid from point ``g_lo``;
+        ``ratios``: σ_q²/σ_v² per joint.  Inside, every fit has the same
+        centred kernel: one correlation per source, by FFT (numpy's), over
+        every joint at once; near the ends of a closed segment each fit has
+        the kernel of its own offset in the window.
+        """
+        half = width // 2
+        groups = [(self._kernel(width, period, float(ratio)), np.flatnonzero(ratios == ratio))
+                  for ratio in np.unique(ratios)]
+        out = np.empty((2, k_hi - k_lo + 1, self.dof))
         inner_lo = max(k_lo, half)
         inner_hi = k_hi if top is None else min(k_hi, top - half)
         if inner_hi >= inner_lo:
-            total = 0.0
-            for source, values in enumerate(on_grid):
-                window = values[inner_lo - half - g_lo:inner_hi + half + 1 - g_lo]
-                base = window[:1]  # the kernels ignore constants: keeps the FFT exact
-                total = total + oaconvolve(window - base if source == 0 else window,
-                                           kernel[half, derivative, source, ::-1, None],
-                                           mode='valid', axes=0)
-            out[inner_lo - k_lo:inner_hi + 1 - k_lo] = total
+            lo, hi = inner_lo - half - g_lo, inner_hi + half + 1 - g_lo
+            size = fft_size(hi - lo)
+            # the kernels ignore constants: positions less their first value keep the FFT exact
+            spectra = [np.fft.rfft(values[lo:hi] - values[lo] if source == 0 else values[lo:hi],
+                                   size, axis=0) for source, values in enumerate(on_grid)]
+            taps = np.empty((2, len(on_grid), width, self.dof))  # [derivative, source, tap, joint]
+            for kernel, joints in groups:
+                taps[..., joints] = kernel[half, :, :len(on_grid), ::-1, None]
+            taps = np.fft.rfft(taps, size, axis=2)
+            for derivative in range(2):
+                total = sum(spectrum * taps[derivative, source]
+                            for source, spectrum in enumerate(spectra))
+                out[derivative, inner_lo - k_lo:inner_hi + 1 - k_lo] = np.fft.irfft(
+                    total, size, axis=0)[width - 1:hi - lo]
         ks = np.arange(k_lo, k_hi + 1)
         ks = ks[(ks < half) | (ks > (top - half if top is not None else k_hi))]
         if len(ks):
             start = np.where(ks < half, 0, (top if top is not None else 0) - width + 1)
             offset = ks - start
             rows = start[:, None] + np.arange(width) - g_lo
-            value = sum(np.einsum('kw,kwj->kj', kernel[offset, derivative, source],
-                                  values[rows]) for source, values in enumerate(on_grid))
-            out[ks - k_lo] = value
+            windows = [values[rows] for values in on_grid]  # (len(ks), width, n)
+            for kernel, joints in groups:
+                for derivative in range(2):
+                    out[derivative, ks[:, None] - k_lo, joints] = sum(
+                        np.einsum('kw,kwj->kj', kernel[offset, derivative, source],
+                                  window[:, :, joints])
+                        for source, window in enumerate(windows))
         return out
 
     def _short_fit(self, segment: _Segment, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
