@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import json
 import math
+import os
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 from bag_tools import (check_mcap_indexes, joint_state, JOINT_STATE, read_bag, serialize,
@@ -300,8 +304,55 @@ def test_writer_output_reads_back_with_rosbags(tmp_path, storage):
 
 def test_fast_path_probe_passes_with_the_pinned_rosbags():
     """The private API this package uses is there and round-trips (else it runs slowly)."""
-    assert rosbags_fast.AVAILABLE, rosbags_fast.STATUS
-    assert rosbags_fast.STATUS == 'fast rosbags storage path'
+    assert rosbags_fast.available(), rosbags_fast.status()
+    assert rosbags_fast.status() == 'fast rosbags storage path'
+
+
+#: A child that records, with an audit hook, every file and directory it creates or opens
+#: for writing (outside __pycache__), while it runs CODE; prints them as JSON lines.
+_WRITES = """
+import json, os, sys
+made = []
+WRITE = os.O_WRONLY | os.O_RDWR | os.O_CREAT
+def hook(event, args):
+    if event in ('os.mkdir', 'tempfile.mkdtemp', 'tempfile.mkstemp'):
+        made.append([event, os.fspath(args[0])])
+    elif event == 'open' and isinstance(args[0], (str, bytes, os.PathLike)):
+        mode, flags = args[1], args[2]
+        writes = any(c in mode for c in 'wax+') if mode else bool(flags & WRITE)
+        if writes and '__pycache__' not in os.fsdecode(args[0]):
+            made.append([event, os.fsdecode(args[0])])
+sys.addaudithook(hook)
+{code}
+print(json.dumps(made))
+"""
+
+
+def _writes(code: str, tmp: Path) -> list[list[str]]:
+    """Run ``code`` in a fresh interpreter, temporary files under ``tmp``; return its writes."""
+    env = dict(os.environ, TMPDIR=str(tmp))
+    result = subprocess.run([sys.executable, '-c', _WRITES.format(code=code)], env=env,
+                            capture_output=True, text=True, timeout=120, check=True)
+    return json.loads(result.stdout.splitlines()[-1])
+
+
+def test_importing_the_io_layer_writes_nothing(tmp_path):
+    """The probe of the fast path is not run at import: no temporary bag, no file at all."""
+    written = _writes('import prr_dynamics_ros.io.bags, prr_dynamics_ros.io.rosbags_fast',
+                      tmp_path)
+    assert written == []
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_the_probe_runs_once_in_a_private_directory_it_removes(tmp_path):
+    """The first available() probes in a temporary directory, removed after; then reused."""
+    written = _writes('from prr_dynamics_ros.io import rosbags_fast\n'
+                      'assert rosbags_fast.available() and rosbags_fast.available()\n'
+                      'assert rosbags_fast.status() == "fast rosbags storage path"', tmp_path)
+    made = [path for event, path in written if event == 'tempfile.mkdtemp']
+    assert len(made) == 1 and Path(made[0]).parent == tmp_path
+    assert all(Path(path).is_relative_to(tmp_path) for _, path in written), written
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_no_private_rosbags_names_outside_the_adapter():

@@ -503,7 +503,7 @@ def test_fast_and_public_paths_write_equal_bags(tmp_path, samples, storage):
 
 
 def test_switch_selects_the_public_path_and_says_so(tmp_path, small_bags):
-    """PRR_DYNAMICS_FAST_BAGS=0: the INFO record and the summary line name the path."""
+    """PRR_DYNAMICS_FAST_BAGS=0: the INFO record (one, at the probe) and the summary say so."""
     env = dict(os.environ, PYTHONPATH=str(REPO), PRR_DYNAMICS_FAST_BAGS='0')
     result = run_tool('process_bag', small_bags['mcap'], tmp_path / 'slow', env=env)
     assert result.returncode == 0, result.stderr
@@ -515,7 +515,8 @@ def test_switch_selects_the_public_path_and_says_so(tmp_path, small_bags):
                            ('1', 'fast rosbags storage path')):
         logged = subprocess.run(
             [sys.executable, '-c', 'import logging; logging.basicConfig(level=logging.INFO); '
-             'import prr_dynamics_ros.io.rosbags_fast'],
+             'from prr_dynamics_ros.io import rosbags_fast; '
+             'rosbags_fast.available(); rosbags_fast.status()'],
             env=dict(env, PRR_DYNAMICS_FAST_BAGS=switch), capture_output=True, text=True,
             timeout=60)
         assert logged.stderr.splitlines() == [

@@ -81,7 +81,7 @@ class BagWriter:
         kind = Writer
         if fast is not False:   # imported (and probed) only when asked for
             from . import rosbags_fast
-            if rosbags_fast.AVAILABLE:
+            if rosbags_fast.available():
                 kind = rosbags_fast.FastWriter
         #: Whether block writes take the fast path.
         self.fast = kind is not Writer

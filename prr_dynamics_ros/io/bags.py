@@ -46,9 +46,9 @@ class BagError(Exception):
 
 def io_path(fast: bool) -> str:
     """Say in words which rosbags path a run with ``fast`` block I/O takes."""
-    if fast:
-        return rosbags_fast.STATUS
-    return rosbags_fast.STATUS if not rosbags_fast.AVAILABLE else 'public rosbags API'
+    if fast or not rosbags_fast.available():
+        return rosbags_fast.status()
+    return 'public rosbags API'
 
 
 # --------------------------------------------------------------------- decoding
@@ -301,7 +301,7 @@ class JointStateBag:
     def __init__(self, path: str | Path, topic: str, fast: bool | None = None) -> None:
         self.path = Path(path)
         self.topic = topic
-        self.fast = rosbags_fast.AVAILABLE and fast is not False
+        self.fast = fast is not False and rosbags_fast.available()
         self._reader = open_reader(self.path)
         try:
             info = check_topic(self._reader, self.path, topic)

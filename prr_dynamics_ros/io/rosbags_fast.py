@@ -9,13 +9,15 @@ with one numpy copy (mcap message indexes built with numpy, sqlite3 with one
 ``executemany``) and to read an mcap topic chunk by chunk.  Nothing else in
 the package imports private rosbags names.
 
-At import it probes them: the names must be there and a tiny round trip (two
-messages written to an mcap and a sqlite3 bag, read back with the public
-``rosbags.rosbag2.Reader`` and with the chunk reader) must give the messages
-back.  If anything fails, or ``PRR_DYNAMICS_FAST_BAGS=0`` is set,
-:data:`AVAILABLE` is false and the callers use the public API; one INFO
+The first call of :func:`available` (or :func:`status`) probes them, once per
+process: the names must be there and a tiny round trip (two messages written
+to an mcap and a sqlite3 bag in a private temporary directory, removed
+after, read back with the public ``rosbags.rosbag2.Reader`` and with the
+chunk reader) must give the messages back.  Importing this module writes
+nothing.  If anything fails, or ``PRR_DYNAMICS_FAST_BAGS=0`` is set,
+:func:`available` is false and the callers use the public API; one INFO
 record of logger ``prr_dynamics_ros.io.rosbags_fast`` says which path runs
-(:data:`STATUS`).
+(:func:`status`), at the probe.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import logging
 import os
 import struct
 import tempfile
+import threading
 from collections import defaultdict
 from io import BytesIO
 from pathlib import Path
@@ -256,6 +259,25 @@ def _decide() -> tuple[bool, str]:
     return True, 'fast rosbags storage path'
 
 
-#: Whether the fast path may be used (probed at import), and the path that runs, in words.
-AVAILABLE, STATUS = _decide()
-logging.getLogger(__name__).info('bag reading and writing: %s', STATUS)
+_decision: tuple[bool, str] | None = None
+_deciding = threading.Lock()
+
+
+def _decided() -> tuple[bool, str]:
+    """Return (available, status), probing at the first call in this process."""
+    global _decision
+    with _deciding:
+        if _decision is None:
+            _decision = _decide()
+            logging.getLogger(__name__).info('bag reading and writing: %s', _decision[1])
+        return _decision
+
+
+def available() -> bool:
+    """Return whether the fast path may be used (the first call probes it)."""
+    return _decided()[0]
+
+
+def status() -> str:
+    """Return the path that runs, in words (the first call probes it)."""
+    return _decided()[1]
