@@ -123,10 +123,22 @@ class ParquetSampleWriter:
         values = [np.ascontiguousarray(block[:, j], np.float64)
                   for block in blocks for j in range(block.shape[1])]
         table = self._pa.Table.from_arrays(
-            [self._pa.array(time), self._pa.array(stamp), *map(self._pa.array, values)],
+            [self._array(time), self._array(stamp), *map(self._array, values)],
             schema=self.schema)
         self._writer.write_table(table, row_group_size=len(table))
         self.rows += len(table)
+
+    def _array(self, values: np.ndarray) -> object:
+        """
+        Return a contiguous float64 or int64 array as a pyarrow array, sharing its memory.
+
+        What ``pa.array`` gives, but its first call imports pandas (half a
+        second) to see whether ``values`` is a pandas object.
+        """
+        pa = self._pa
+        kind = pa.int64() if values.dtype == np.int64 else pa.float64()
+        values = np.ascontiguousarray(values, kind.to_pandas_dtype())
+        return pa.Array.from_buffers(kind, len(values), [None, pa.py_buffer(values)])
 
     def close(self) -> None:
         """Write the footer: the file is complete and readable from now on."""
