@@ -26,6 +26,7 @@ accuracy measured against MuJoCo.  The live estimators are in
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Sequence
 
@@ -163,6 +164,19 @@ def polynomial_kernels(offsets: Sequence[int], width: int, degree: int, ratio: f
     return out
 
 
+@functools.lru_cache(maxsize=64)
+def _window_kernels(width: int, degree: int, ratio: float, period: float) -> np.ndarray:
+    """
+    Return :func:`polynomial_kernels` at every offset of the window, read-only.
+
+    Cached for the process: a bag after the first (same rate and noise)
+    computes none.
+    """
+    kernels = polynomial_kernels(range(width), width, degree, ratio, period)
+    kernels.flags.writeable = False
+    return kernels
+
+
 def fft_size(count: int) -> int:
     """Return the smallest 2^a·3^b·5^c ≥ ``count``: lengths numpy's FFT transforms fastest."""
     best = 1 << max(0, count - 1).bit_length()
@@ -294,7 +308,6 @@ class ChunkedDerivatives:
         self._last: int | None = None
         self._out: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._pending = self._count = 0
-        self._kernels: dict[tuple[int, float], np.ndarray] = {}
 
     @property
     def pending(self) -> int:
@@ -397,11 +410,7 @@ class ChunkedDerivatives:
 
     def _kernel(self, width: int, period: float, ratio: float) -> np.ndarray:
         """Return the kernels of :func:`polynomial_kernels` for all offsets (cached)."""
-        key = (width, period, ratio)
-        if key not in self._kernels:
-            self._kernels[key] = polynomial_kernels(range(width), width, self.degree, ratio,
-                                                    period)
-        return self._kernels[key]
+        return _window_kernels(width, self.degree, ratio, period)
 
     def _smooth(self, segment: _Segment) -> None:
         """Local polynomial: queue the rows whose estimate is final."""
