@@ -16,6 +16,7 @@ available, and rosbags' public per-message writes otherwise, with the same bytes
 
 from __future__ import annotations
 
+import functools
 import os
 from pathlib import Path
 from typing import Sequence
@@ -40,9 +41,17 @@ class RecordingError(Exception):
     """The bag cannot be created or written; the message says which and why."""
 
 
+@functools.cache
 def jazzy_typestore() -> object:
-    """Return the rosbags type store of ROS 2 Jazzy (message definitions of every topic)."""
+    """Return the rosbags type store of ROS 2 Jazzy (message definitions of every topic), once."""
     return get_typestore(Stores.ROS2_JAZZY)
+
+
+@functools.cache
+def message_definition(msgtype: str) -> tuple[str, str]:
+    """Return the Jazzy message definition text and RIHS01 type hash of ``msgtype``, once."""
+    store = jazzy_typestore()
+    return store.generate_msgdef(msgtype, ros_version=2)[0], store.hash_rihs01(msgtype)
 
 
 def offered_qos(depth: int) -> Qos:
@@ -85,7 +94,6 @@ class BagWriter:
                 kind = rosbags_fast.FastWriter
         #: Whether block writes take the fast path.
         self.fast = kind is not Writer
-        self._typestore = jazzy_typestore()
         try:
             self._writer: Writer | None = kind(self.path, version=BAG_VERSION,
                                                storage_plugin=STORAGES[storage])
@@ -107,8 +115,9 @@ class BagWriter:
         """
         writer = self._open()
         try:
+            msgdef, rihs01 = message_definition(msgtype)
             connection = writer.add_connection(
-                topic, msgtype, typestore=self._typestore,
+                topic, msgtype, msgdef=msgdef, rihs01=rihs01,
                 offered_qos_profiles=list(qos) or [offered_qos(qos_depth)])
         except WriterError as error:
             raise RecordingError(f'cannot add {topic} to bag {os.fspath(self.path)}: '

@@ -29,13 +29,13 @@ from rosbags.interfaces import ConnectionExtRosbag2
 from rosbags.serde import SerdeError
 
 from . import codecs, rosbags_fast
-from .bag_writer import BagWriter, jazzy_typestore, RecordingError, STORAGES
+from .bag_writer import BagWriter, jazzy_typestore, message_definition, RecordingError, STORAGES
 from ..schema import (COLLISION, Drop, effort_types, INPUT_QOS_DEPTH, JOINT_STATE_TYPE,
                       MASS_MATRIX_DIMS, OFFLINE_EFFORT_OUTPUTS, OUTPUT_NAMESPACE,
                       OUTPUT_QOS_DEPTH, output_topic, output_types)
 
 __all__ = ['BagError', 'DynamicsBagWriter', 'JointStateBag', 'JointStateDecoder', 'JointStates',
-           'STORAGES', 'check_topic', 'io_path', 'open_reader', 'read_chunks']
+           'STORAGES', 'check_topic', 'io_path', 'open_reader', 'prepare_writing', 'read_chunks']
 
 _NS = 1_000_000_000
 
@@ -49,6 +49,20 @@ def io_path(fast: bool) -> str:
     if fast or not rosbags_fast.available():
         return rosbags_fast.status()
     return 'public rosbags API'
+
+
+def prepare_writing(terms: Sequence[str]) -> None:
+    """
+    Load what writing the outputs of ``terms`` needs, once per process.
+
+    The probe of the fast path and the message definitions of the input and
+    output topics: a process that forks workers does it first, and they
+    inherit it.
+    """
+    rosbags_fast.available()
+    for _, msgtype in [*output_types(terms), *effort_types(OFFLINE_EFFORT_OUTPUTS)]:
+        message_definition(msgtype)
+    message_definition(JOINT_STATE_TYPE)
 
 
 # --------------------------------------------------------------------- decoding

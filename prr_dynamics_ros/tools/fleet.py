@@ -415,10 +415,13 @@ def warm_up(job: Job) -> RobotModel:
     """
     Return the job's robot after running its estimator and dynamics once on synthetic samples.
 
-    What a process loads at its first bag (the estimator's scipy.signal, the
-    compiled batch kernel) is loaded here: the client does it once before
-    forking its workers, instead of each worker at its first bag.  1 s of
-    samples at 1 kHz at rest; the batch is of 2 samples (no batch threads).
+    What a process loads at its first bag (the estimator's kernels at 1 kHz,
+    the compiled batch kernel, the probe of the fast bag path and the output
+    topics' message definitions, :func:`.bags.prepare_writing`) is loaded
+    here: the client does it once before forking its workers, instead of each
+    worker at its first bag.  1 s of samples at 1 kHz at rest; the batch is of
+    2 samples (no batch threads).  Parquet's pyarrow is not imported: it
+    starts a thread (jemalloc's) at import, and forking is safe without.
     """
     model = robot_model(job.robot, job.robot_files)
     options = dict(job.options)
@@ -429,6 +432,7 @@ def warm_up(job: Job) -> RobotModel:
     derivatives.push(stamps, rest, rest, np.ones(WARM_UP_SAMPLES, bool))
     q, qd, qdd = derivatives.pop(True)
     model.inverse_dynamics(q[:2], qd[:2], qdd[:2])
+    bags.prepare_writing(published_terms(model))
     return model
 
 
