@@ -35,7 +35,6 @@ from ..schema import (JOINT_STATES_BAG, MASS_MATRIX, OFFLINE_EFFORT_OUTPUTS, OUT
 from .bag_processing import add_processing_arguments, process, PROG, processing_options
 from .cli import (add_robot_arguments, report_error, report_stop, robot_from_arguments,
                   Staged, stop_signals)
-from .fleet import main_many
 
 PLOT_FORMATS = ('.png', '.pdf', '.svg')
 #: An absolute ROS namespace: '/', or '/'-separated names of letters, digits and '_'.
@@ -110,9 +109,12 @@ def _check_paths(args: argparse.Namespace) -> None:
         raise BagError('OUTPUT, --csv, --parquet and --plot must be different paths')
 
 
-def _progress_bar(total: int, quiet: bool):
+def _progress_bar(source: Path, topic: str, quiet: bool):
+    """Return a tqdm bar over the topic's messages on a terminal (else None; tqdm unloaded)."""
     if quiet or not sys.stderr.isatty():
         return None
+    with JointStateBag(source, topic) as bag:
+        total = bag.message_count
     from tqdm import tqdm
     return tqdm(total=total, unit='msg', unit_scale=True, desc=PROG, leave=False)
 
@@ -121,6 +123,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line tool; return the exit code (many bags: :mod:`.fleet`)."""
     argv = sys.argv[1:] if argv is None else list(argv)
     if any(arg == '--output-dir' or arg.startswith('--output-dir=') for arg in argv):
+        from .fleet import main_many   # multiprocessing and the rest: only for many bags
         return main_many(argv)
     parser = _parser()
     args = parser.parse_args(argv)
@@ -141,10 +144,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     with stop_signals():
         try:
             _check_paths(args)
-            with JointStateBag(args.input, args.topic) as bag:
-                total = bag.message_count
             output = staged.directory(args.output)
-            bar = _progress_bar(total, args.quiet)
+            bar = _progress_bar(args.input, args.topic, args.quiet)
             csv_path = staged.file(args.csv) if args.csv else None
             parquet_path = staged.file(args.parquet) if args.parquet else None
             with (open(csv_path, 'w', encoding='utf-8', newline='') if csv_path
