@@ -260,6 +260,41 @@ def test_reader_falls_back_on_overlapping_mcap_chunks(tmp_path):
     assert times.tolist() == sorted(times.tolist()) and len(times) == 40000
 
 
+def test_the_written_definitions_are_those_of_rosbags_jazzy_store():
+    """bag_writer's table of its types' definitions and hashes, against rosbags' Jazzy store."""
+    from prr_dynamics_ros.io.bag_writer import JAZZY_DEFINITIONS, message_definition
+    from prr_dynamics_ros.schema import effort_types, EFFORT_OUTPUTS, output_types
+    from rosbags.typesys import get_typestore, Stores
+    store = get_typestore(Stores.ROS2_JAZZY)
+    written = {msgtype for _, msgtype in [*output_types(['torque']),
+                                          *effort_types([out.name for out in EFFORT_OUTPUTS])]}
+    assert written <= set(JAZZY_DEFINITIONS)
+    for msgtype in [*JAZZY_DEFINITIONS, 'std_msgs/msg/String']:
+        assert message_definition(msgtype) == (store.generate_msgdef(msgtype, ros_version=2)[0],
+                                               store.hash_rihs01(msgtype)), msgtype
+
+
+def test_a_bag_without_message_definitions_is_read_with_jazzy_types(tmp_path):
+    """A sqlite3 bag without its message_definitions rows (as Humble's): Jazzy's types."""
+    import sqlite3
+    from rosbags.highlevel import AnyReader, AnyReaderError
+    path = write_bag(tmp_path / 'bag', 'sqlite3',
+                     {'/joint_states': (JOINT_STATE, _joint_messages(50))})
+    with sqlite3.connect(path / 'bag.db3') as database:
+        database.execute('DELETE FROM message_definitions')
+    with pytest.raises(AnyReaderError, match='no type definitions'):
+        AnyReader([path]).open()   # so the bag takes open_reader's second attempt
+    with bags.JointStateBag(path, '/joint_states') as bag:
+        assert bag.message_count == 50
+        raws = [raw for _, chunk in bag.chunks(20) for raw in chunk]
+        decoder = bag.decoder(NAMES)
+        states = decoder.decode(raws)
+        message = decoder.deserialize(raws[7])   # rosbags, with the types Jazzy's store gave
+    assert (states.status == Drop.OK).all()
+    np.testing.assert_array_equal(states.position[:, 0], np.arange(50))
+    assert list(message.name) == NAMES and message.position[0] == 7
+
+
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
 def test_writer_output_reads_back_with_rosbags(tmp_path, storage):
     """Uniform blocks and message-by-message writes, fast and public paths, same bags."""

@@ -520,7 +520,7 @@ def test_switch_selects_the_public_path_and_says_so(tmp_path, small_bags):
             env=dict(env, PRR_DYNAMICS_FAST_BAGS=switch), capture_output=True, text=True,
             timeout=60)
         assert logged.stderr.splitlines() == [
-            f'INFO:prr_dynamics_ros.io.rosbags_fast:bag reading and writing: {status}']
+            f'INFO:prr_dynamics_ros.io.rosbags_fast:mcap bag reading and writing: {status}']
 
 
 # --------------------------------------------------------------------- namespace

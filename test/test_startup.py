@@ -36,6 +36,7 @@ SLOW = {
     'tqdm': 'the progress bar, on a terminal only',
     'numba': 'not used (the kernels are C)',
     'cvxpy': 'identification only',
+    'rosbags.typesys.stores.ros2_jazzy': 'every Jazzy type (60 ms): the bags\' own definitions do',
 }
 
 

@@ -3,7 +3,8 @@ The one rosbag2 bag writer, of the node's recording and of ``process_bag``'s out
 
 Both write the same metadata: bag format version :data:`BAG_VERSION` (Jazzy's),
 each topic's message definition and type hash from the rosbags Jazzy type
-store (so ``ros2 bag info/play`` and the mcap tools open the bag), CDR
+store (:data:`JAZZY_DEFINITIONS` holds those of the package's own types; so
+``ros2 bag info/play`` and the mcap tools open the bag), CDR
 serialisation, and offered QoS profiles on every topic (by default the
 node's: reliable, volatile, keep last ``depth``).  Storage is mcap (the
 Jazzy default) or sqlite3.  An existing path is never overwritten.
@@ -41,15 +42,84 @@ class RecordingError(Exception):
     """The bag cannot be created or written; the message says which and why."""
 
 
+_SEPARATOR = '=' * 80
+#: The message definition and RIHS01 type hash that rosbags' Jazzy type store gives for
+#: the types this package writes (test_bags.py compares them): the store's import, about
+#: 60 ms, is then needed only for other types.
+JAZZY_DEFINITIONS = {
+    'sensor_msgs/msg/JointState': (
+        'std_msgs/Header header\n'
+        'string[] name\n'
+        'float64[] position\n'
+        'float64[] velocity\n'
+        'float64[] effort\n'
+        f'{_SEPARATOR}\n'
+        'MSG: std_msgs/Header\n'
+        'builtin_interfaces/Time stamp\n'
+        'string frame_id\n'
+        f'{_SEPARATOR}\n'
+        'MSG: builtin_interfaces/Time\n'
+        'int32 sec\n'
+        'uint32 nanosec\n',
+        'RIHS01_'
+        'a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e'),
+    'std_msgs/msg/Float64MultiArray': (
+        'std_msgs/MultiArrayLayout layout\n'
+        'float64[] data\n'
+        f'{_SEPARATOR}\n'
+        'MSG: std_msgs/MultiArrayLayout\n'
+        'std_msgs/MultiArrayDimension[] dim\n'
+        'uint32 data_offset\n'
+        f'{_SEPARATOR}\n'
+        'MSG: std_msgs/MultiArrayDimension\n'
+        'string label\n'
+        'uint32 size\n'
+        'uint32 stride\n',
+        'RIHS01_'
+        '1025ddc6b9552d191f89ef1a8d2f60f3d373e28b283d8891ddcc974e8c55397f'),
+    'std_msgs/msg/Bool': (
+        'bool data\n',
+        'RIHS01_'
+        'feb91e995ff9ebd09c0cb3d2aed18b11077585839fb5db80193b62d74528f6c9'),
+    'geometry_msgs/msg/WrenchStamped': (
+        'std_msgs/Header header\n'
+        'geometry_msgs/Wrench wrench\n'
+        f'{_SEPARATOR}\n'
+        'MSG: std_msgs/Header\n'
+        'builtin_interfaces/Time stamp\n'
+        'string frame_id\n'
+        f'{_SEPARATOR}\n'
+        'MSG: builtin_interfaces/Time\n'
+        'int32 sec\n'
+        'uint32 nanosec\n'
+        f'{_SEPARATOR}\n'
+        'MSG: geometry_msgs/Wrench\n'
+        'geometry_msgs/Vector3 force\n'
+        'geometry_msgs/Vector3 torque\n'
+        f'{_SEPARATOR}\n'
+        'MSG: geometry_msgs/Vector3\n'
+        'float64 x\n'
+        'float64 y\n'
+        'float64 z\n',
+        'RIHS01_'
+        '8dc3deaf06b2ab281f9f9a742a8961c328ca7cec16e3fd6586d3a5c83fa78f77'),
+}
+
+
 @functools.cache
 def jazzy_typestore() -> object:
     """Return the rosbags type store of ROS 2 Jazzy (message definitions of every topic), once."""
     return get_typestore(Stores.ROS2_JAZZY)
 
 
-@functools.cache
 def message_definition(msgtype: str) -> tuple[str, str]:
-    """Return the Jazzy message definition text and RIHS01 type hash of ``msgtype``, once."""
+    """Return the Jazzy message definition text and RIHS01 type hash of ``msgtype``."""
+    known = JAZZY_DEFINITIONS.get(msgtype)
+    return known if known is not None else _from_typestore(msgtype)
+
+
+@functools.cache
+def _from_typestore(msgtype: str) -> tuple[str, str]:
     store = jazzy_typestore()
     return store.generate_msgdef(msgtype, ros_version=2)[0], store.hash_rihs01(msgtype)
 
@@ -90,7 +160,7 @@ class BagWriter:
         kind = Writer
         if fast is not False:   # imported (and probed) only when asked for
             from . import rosbags_fast
-            if rosbags_fast.available():
+            if rosbags_fast.available(storage):
                 kind = rosbags_fast.FastWriter
         #: Whether block writes take the fast path.
         self.fast = kind is not Writer

@@ -44,22 +44,23 @@ class BagError(Exception):
     """A bag cannot be read or written; the message says which and why."""
 
 
-def io_path(fast: bool) -> str:
-    """Say in words which rosbags path a run with ``fast`` block I/O takes."""
-    if fast or not rosbags_fast.available():
-        return rosbags_fast.status()
+def io_path(fast: bool, storage: str = 'mcap') -> str:
+    """Say in words which rosbags path a run with ``fast`` block I/O to ``storage`` takes."""
+    if fast or not rosbags_fast.available(storage):
+        return rosbags_fast.status(storage)
     return 'public rosbags API'
 
 
-def prepare_writing(terms: Sequence[str]) -> None:
+def prepare_writing(terms: Sequence[str], storage: str = 'mcap') -> None:
     """
-    Load what writing the outputs of ``terms`` needs, once per process.
+    Load what writing the outputs of ``terms`` to ``storage`` needs, once per process.
 
-    The probe of the fast path and the message definitions of the input and
-    output topics: a process that forks workers does it first, and they
-    inherit it.
+    The probes of the fast path (mcap for reading, ``storage`` for writing)
+    and the message definitions of the input and output topics: a process
+    that forks workers does it first, and they inherit it.
     """
-    rosbags_fast.available()
+    rosbags_fast.available('mcap')
+    rosbags_fast.available(storage)
     for _, msgtype in [*output_types(terms), *effort_types(OFFLINE_EFFORT_OUTPUTS)]:
         message_definition(msgtype)
     message_definition(JOINT_STATE_TYPE)
@@ -261,14 +262,24 @@ def _describe(error: BaseException) -> str:
 
 
 def open_reader(path: Path) -> AnyReader:
-    """Open a bag with rosbags (opened reader) or raise :class:`BagError` saying why not."""
+    """
+    Open a bag with rosbags (opened reader) or raise :class:`BagError` saying why not.
+
+    Its message types come from the bag's own definitions; a bag without them
+    (an older rosbag2 format) is opened again with Jazzy's type store, whose
+    import costs about 60 ms, so only then.
+    """
     if not path.exists():
         raise BagError(f'input bag {str(path)!r} does not exist')
     try:
-        reader = AnyReader([path], default_typestore=jazzy_typestore())
+        reader = AnyReader([path])   # the types of the bag's own message definitions
         reader.open()
-    except Exception as error:   # rosbags raises many kinds for a bad bag
-        raise BagError(f'cannot read bag {str(path)!r}: {_describe(error)}') from None
+    except Exception:   # noqa: BLE001 - e.g. no definitions in it: once more, with Jazzy's
+        try:
+            reader = AnyReader([path], default_typestore=jazzy_typestore())
+            reader.open()
+        except Exception as error:   # rosbags raises many kinds for a bad bag
+            raise BagError(f'cannot read bag {str(path)!r}: {_describe(error)}') from None
     return reader
 
 
@@ -315,7 +326,7 @@ class JointStateBag:
     def __init__(self, path: str | Path, topic: str, fast: bool | None = None) -> None:
         self.path = Path(path)
         self.topic = topic
-        self.fast = fast is not False and rosbags_fast.available()
+        self.fast = fast is not False and rosbags_fast.available('mcap')   # mcap chunks
         self._reader = open_reader(self.path)
         try:
             info = check_topic(self._reader, self.path, topic)

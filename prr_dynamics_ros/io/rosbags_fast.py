@@ -9,14 +9,15 @@ with one numpy copy (mcap message indexes built with numpy, sqlite3 with one
 ``executemany``) and to read an mcap topic chunk by chunk.  Nothing else in
 the package imports private rosbags names.
 
-The first call of :func:`available` (or :func:`status`) probes them, once per
-process: the names must be there and a tiny round trip (two messages written
-to an mcap and a sqlite3 bag in a private temporary directory, removed
-after, read back with the public ``rosbags.rosbag2.Reader`` and with the
-chunk reader) must give the messages back.  Importing this module writes
-nothing.  If anything fails, or ``PRR_DYNAMICS_FAST_BAGS=0`` is set,
-:func:`available` is false and the callers use the public API; one INFO
-record of logger ``prr_dynamics_ros.io.rosbags_fast`` says which path runs
+The first call of :func:`available` (or :func:`status`) for a storage, mcap
+or sqlite3, probes it, once per process: the names must be there and a tiny
+round trip (two messages written to a bag of that storage in a private
+temporary directory, removed after, read back with the public
+``rosbags.highlevel.AnyReader`` and, for mcap, with the chunk reader) must
+give the messages back.  Importing this module writes nothing.  If anything
+fails, or ``PRR_DYNAMICS_FAST_BAGS=0`` is set, :func:`available` is false and
+the callers use the public API; one INFO record of logger
+``prr_dynamics_ros.io.rosbags_fast`` per storage says which path runs
 (:func:`status`), at the probe.
 """
 
@@ -33,7 +34,7 @@ from pathlib import Path
 from typing import Any, Iterator, Sequence
 
 import numpy as np
-from rosbags.rosbag2 import Reader, ReaderError, StoragePlugin, Writer, WriterError
+from rosbags.rosbag2 import ReaderError, StoragePlugin, Writer, WriterError
 
 #: Environment variable that switches the fast path off (``0``).
 SWITCH = 'PRR_DYNAMICS_FAST_BAGS'
@@ -219,65 +220,75 @@ def mcap_chunks(reader: Any, topic: str) -> Iterator[tuple[np.ndarray, list[byte
     return (_mcap_chunk(*step) for step in plan)
 
 
-def _probe() -> None:
-    """Write two messages with :class:`FastWriter`, read them back; raise if they differ."""
+#: The storages the fast path has, by their rosbag2 names.
+PLUGINS = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
+
+
+def _probe(storage: str) -> None:
+    """
+    Write two messages with :class:`FastWriter` into a ``storage`` bag; raise unless read back.
+
+    Read with the public ``AnyReader`` and, for mcap, with :func:`mcap_chunks`
+    too, in a private temporary directory removed after (also on an error or
+    a stop signal's KeyboardInterrupt).
+    """
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
-    sent = np.array([[1, 2, 3, 4], [5, 6, 7, 8]], np.uint8)
+    sent = np.array([[1, 2, 3, 4, 5, 6, 7, 8], [8, 7, 6, 5, 4, 3, 2, 1]], np.uint8)
     times = np.array([10, 20], np.int64)
+    expected = [(10, sent[0].tobytes()), (20, sent[1].tobytes())]
     with tempfile.TemporaryDirectory(prefix='prr_dynamics_probe.') as tmp:
-        for plugin in (StoragePlugin.MCAP, StoragePlugin.SQLITE3):
-            path = Path(tmp) / plugin.name
-            writer = FastWriter(path, version=9, storage_plugin=plugin)
-            writer.open()
-            connection = writer.add_connection('/probe', 'std_msgs/msg/Empty',
-                                               typestore=get_typestore(Stores.ROS2_JAZZY))
-            writer.write_rows([connection], times, [sent])
-            writer.close()
-            with Reader(path) as reader:
-                got = [(t, bytes(raw)) for _, t, raw in reader.messages()]
-            expected = [(10, sent[0].tobytes()), (20, sent[1].tobytes())]
+        path = Path(tmp) / storage
+        writer = FastWriter(path, version=9, storage_plugin=PLUGINS[storage])
+        writer.open()
+        connection = writer.add_connection('/probe', 'builtin_interfaces/msg/Time',
+                                           typestore=get_typestore(Stores.EMPTY))
+        writer.write_rows([connection], times, [sent])
+        writer.close()
+        with AnyReader([path]) as reader:
+            got = [(t, bytes(raw)) for _, t, raw in reader.messages()]
             if got != expected:
-                raise ValueError(f'{plugin.name}: read back {got}, wrote {expected}')
-            if plugin is StoragePlugin.MCAP:
-                with AnyReader([path]) as reader:
-                    chunks = list(mcap_chunks(reader, '/probe') or [])
+                raise ValueError(f'{storage}: read back {got}, wrote {expected}')
+            if storage == 'mcap':
+                chunks = list(mcap_chunks(reader, '/probe') or [])
                 read = [(t, bytes(r)) for s, rs in chunks for t, r in zip(s.tolist(), rs)]
                 if read != expected:
                     raise ValueError(f'mcap chunk reader gave {chunks}')
 
 
-def _decide() -> tuple[bool, str]:
+def _decide(storage: str) -> tuple[bool, str]:
     if os.environ.get(SWITCH, '1') == '0':
         return False, f'public rosbags API ({SWITCH}=0)'
     if _MISSING is not None:
         return False, f'public rosbags API (private names missing: {_MISSING})'
     try:
-        _probe()
+        _probe(storage)
     except Exception as error:   # any failure of the private API means: do not use it
         return False, f'public rosbags API (probe failed: {type(error).__name__}: {error})'
     return True, 'fast rosbags storage path'
 
 
-_decision: tuple[bool, str] | None = None
+_decisions: dict[str, tuple[bool, str]] = {}
 _deciding = threading.Lock()
 
 
-def _decided() -> tuple[bool, str]:
-    """Return (available, status), probing at the first call in this process."""
-    global _decision
+def _decided(storage: str) -> tuple[bool, str]:
+    """Return (available, status) for ``storage``, probing it at its first call."""
+    if storage not in PLUGINS:
+        raise ValueError(f'storage must be one of {", ".join(PLUGINS)}, got {storage!r}')
     with _deciding:
-        if _decision is None:
-            _decision = _decide()
-            logging.getLogger(__name__).info('bag reading and writing: %s', _decision[1])
-        return _decision
+        if storage not in _decisions:
+            _decisions[storage] = _decide(storage)
+            logging.getLogger(__name__).info('%s bag reading and writing: %s', storage,
+                                             _decisions[storage][1])
+        return _decisions[storage]
 
 
-def available() -> bool:
-    """Return whether the fast path may be used (the first call probes it)."""
-    return _decided()[0]
+def available(storage: str = 'mcap') -> bool:
+    """Return whether the fast path may be used for ``storage`` bags (the first call probes)."""
+    return _decided(storage)[0]
 
 
-def status() -> str:
-    """Return the path that runs, in words (the first call probes it)."""
-    return _decided()[1]
+def status(storage: str = 'mcap') -> str:
+    """Return the path that runs for ``storage`` bags, in words (the first call probes)."""
+    return _decided(storage)[1]

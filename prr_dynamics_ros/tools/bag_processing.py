@@ -237,7 +237,7 @@ def process(source: str | Path, output: str | Path, model: RobotModel, *,
             writer.abort()
             raise
     summary.fast_decoded = decoder.fast
-    summary.io = io_path(writer.fast)
+    summary.io = io_path(writer.fast, storage)
     summary.seconds = time.perf_counter() - began
     return summary
 

@@ -432,7 +432,7 @@ def warm_up(job: Job) -> RobotModel:
     derivatives.push(stamps, rest, rest, np.ones(WARM_UP_SAMPLES, bool))
     q, qd, qdd = derivatives.pop(True)
     model.inverse_dynamics(q[:2], qd[:2], qdd[:2])
-    bags.prepare_writing(published_terms(model))
+    bags.prepare_writing(published_terms(model), job.storage)
     return model
 
 
