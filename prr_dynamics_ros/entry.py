@@ -9,11 +9,12 @@ and the package's ``__init__`` import only the standard library), and if one
 came, exits without starting: nodes with 0, as on a stop signal later, tools
 with 130 (SIGINT) or 143 (SIGTERM) and one line saying that nothing was done.
 Otherwise the handlers in place before are restored and the module's ``main``
-runs, installing its own handling.
+runs, installing its own handling (:func:`run_frozen`).
 """
 
 from __future__ import annotations
 
+import gc
 import importlib
 import signal
 import sys
@@ -43,7 +44,28 @@ def run_main(module: str, program: str, node: bool = False) -> int:
         name = 'terminated' if received[0] == signal.SIGTERM else 'interrupted'
         print(f'{program}: {name} while starting; nothing done', file=sys.stderr)
         return 143 if received[0] == signal.SIGTERM else 130
-    return main()
+    return run_frozen(main)
+
+
+def run_frozen(main: Callable[[], int]) -> int:
+    """
+    Return ``main()``, with the collector's objects frozen before it and after it.
+
+    ``gc.freeze()`` moves every object tracked so far to the collector's
+    permanent generation, which no collection looks through again.  Before
+    ``main``, those are the imports' (tens of thousands of functions, classes
+    and dicts that live as long as the process): the full collections of the
+    run skip them.  After ``main`` (returning or raising, e.g. ``--help``'s
+    SystemExit), the interpreter's exit, which collects several times while it
+    tears the modules down, has nothing to look through; about 0.1 s of a
+    tool's start-to-exit.  Objects are still freed by their reference counts.
+    The ``python -m`` forms of the tools call it too.
+    """
+    gc.freeze()
+    try:
+        return main()
+    finally:
+        gc.freeze()
 
 
 def _entry(module: str, program: str, node: bool = False) -> Callable[[], int]:

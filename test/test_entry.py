@@ -65,3 +65,24 @@ def test_without_a_signal_main_runs():
                              "sys.argv = ['process_bag', '--help']; sys.exit(e.process_bag())"],
                             capture_output=True, text=True, env=env, timeout=120)
     assert result.returncode == 0 and result.stdout.startswith('usage: process_bag'), result
+
+
+def test_main_runs_with_the_imports_frozen_and_freezes_what_it_made():
+    """run_frozen: the collector skips the imports' objects during main, and all after it."""
+    code = ('import gc, sys, prr_dynamics_ros.entry as e, prr_dynamics_ros.tools.cli\n'
+            'assert gc.get_freeze_count() == 0\n'
+            'during, made = [], []\n'
+            'def main():\n'
+            '    during.append(gc.get_freeze_count())\n'
+            '    made.extend([[k] for k in range(1000)])\n'
+            '    raise SystemExit(7)\n'
+            'try:\n'
+            '    e.run_frozen(main)\n'
+            'finally:\n'
+            '    print(during[0], gc.get_freeze_count() - during[0])')
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    result = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                            env=env, timeout=120)
+    assert result.returncode == 7, result.stderr
+    before, after = map(int, result.stdout.split())
+    assert before > 10_000 and after >= 1000

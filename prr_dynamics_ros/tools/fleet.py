@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import gc
 import hashlib
 import json
 import multiprocessing
@@ -445,6 +446,7 @@ def _run_pool(jobs: Sequence[Job], workers: int, report: Report,
             warm_up(jobs[0])
         except Exception:   # noqa: BLE001 - only a head start: each bag reports its own error
             pass
+        gc.freeze()   # the workers' collections skip (and so do not copy) what they inherit
     context = multiprocessing.get_context(method)
     executor = ProcessPoolExecutor(workers, mp_context=context, initializer=_pool_initializer,
                                    initargs=(max(1, (os.cpu_count() or 1) // workers),))
@@ -738,5 +740,6 @@ def main_many(argv: Sequence[str] | None = None) -> int:
 
 if __name__ == '__main__':
     # The imported module's, so that the jobs sent to workers name their module, not __main__.
+    from prr_dynamics_ros.entry import run_frozen
     from prr_dynamics_ros.tools import fleet
-    sys.exit(fleet.main_many())
+    sys.exit(run_frozen(fleet.main_many))

@@ -183,4 +183,5 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    from prr_dynamics_ros.entry import run_frozen
+    sys.exit(run_frozen(main))
