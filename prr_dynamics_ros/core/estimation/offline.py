@@ -418,8 +418,11 @@ class ChunkedDerivatives:
         if not segment.period:
             if rows < 65 and not segment.closed:
                 return
-            steps = np.diff(segment.stamp[:65]) * 1e-9
-            segment.period = float(np.median(steps))
+            steps = np.sort(np.diff(segment.stamp[:65]) * 1e-9)
+            # the median, as np.median gives it (which imports numpy.ma, 15 ms, to check)
+            middle = len(steps) // 2
+            segment.period = float(steps[middle] if len(steps) % 2 else
+                                   (steps[middle - 1] + steps[middle]) / 2)
         period = segment.period
         half = max(self.degree + 1, round(self.half_window / period))
         width = 2 * half + 1
