@@ -142,25 +142,29 @@ def polynomial_kernels(offsets: Sequence[int], width: int, degree: int, ratio: f
     (len(offsets), 2, 2, width): [offset, derivative (q̇, q̈), source (q, q̇),
     sample], so that q̇ = Σ w[.,0,0]·q + Σ w[.,0,1]·q̇_measured, and q̈ likewise.
     """
-    index = np.arange(width, dtype=float)
-    out = np.zeros((len(offsets), 2, 2, width))
+    offset = np.asarray(offsets, dtype=float)[:, None, None]  # every offset at once
+    index = np.arange(width, dtype=float)[:, None]
     powers = np.arange(degree + 1)
-    for row, offset in enumerate(offsets):
-        reach = max(offset, width - 1 - offset) + 1.0
-        u = (index - offset) / reach
-        weight = (1.0 - np.abs(u) ** 3) ** 3
-        scale = reach * period  # seconds per unit of u
-        value = u[:, None] ** powers  # (width, degree + 1)
-        slope = np.zeros_like(value)
-        slope[:, 1:] = powers[1:] * value[:, :-1]
-        velocity_weight = ratio / scale ** 2
-        normal = (value * weight[:, None]).T @ value
-        normal += velocity_weight * (slope * weight[:, None]).T @ slope
-        inverse = np.linalg.inv(normal)
-        for derivative, factor in ((1, 1.0 / scale), (2, 2.0 / scale ** 2)):
-            out[row, derivative - 1, 0] = factor * weight * (value @ inverse[derivative])
-            out[row, derivative - 1, 1] = (factor * weight * velocity_weight * scale
-                                           * (slope @ inverse[derivative]))
+    reach = np.maximum(offset, width - 1 - offset) + 1.0
+    u = (index - offset) / reach  # (offsets, width, 1)
+    weight = (1.0 - np.abs(u) ** 3) ** 3
+    scale = reach * period  # seconds per unit of u
+    # u ** powers, (offsets, width, degree + 1), as |u| ** powers with the sign of the odd
+    # powers: pow() of a negative u takes a path 15x slower (60 ms for a window at 1 kHz)
+    value = np.abs(u) ** powers
+    value[..., 1::2] = np.copysign(value[..., 1::2], u)
+    slope = np.zeros_like(value)
+    slope[..., 1:] = powers[1:] * value[..., :-1]
+    velocity_weight = ratio / scale ** 2
+    normal = np.swapaxes(value * weight, 1, 2) @ value
+    normal += velocity_weight * np.swapaxes(slope * weight, 1, 2) @ slope
+    inverse = np.linalg.inv(normal)  # (offsets, degree + 1, degree + 1)
+    out = np.empty((len(offset), 2, 2, width))
+    for derivative, factor in ((1, 1.0 / scale), (2, 2.0 / scale ** 2)):
+        row = inverse[:, derivative, :, None]
+        out[:, derivative - 1, 0] = (factor * weight * (value @ row))[..., 0]
+        out[:, derivative - 1, 1] = (factor * weight * velocity_weight * scale
+                                     * (slope @ row))[..., 0]
     return out
 
 
