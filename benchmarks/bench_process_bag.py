@@ -6,7 +6,8 @@ Generates a 1 kHz JointState bag of the report trajectory (10 minutes =
 
 * ``process_bag INPUT OUTPUT`` as a subprocess (interpreter start-up and
   imports included): wall time, samples/s and peak resident memory
-  (``ru_maxrss`` of that child, from ``os.wait4``);
+  (``ru_maxrss`` of that child, from ``os.wait4``), the median of ``--runs``
+  runs (default 3);
 * the same with ``PRR_DYNAMICS_FAST_BAGS=0`` (rosbags' public API only, no
   private storage access), on a bag of its own of ``--fallback-messages``
   messages with its rate extrapolated (start-up included, so a little
@@ -17,13 +18,15 @@ Generates a 1 kHz JointState bag of the report trajectory (10 minutes =
   ``--baseline-messages`` messages and its rate is extrapolated (said so in
   the output); ``--baseline-messages 0`` runs it on the whole bag.
 
-Run by hand: ``python benchmarks/bench_process_bag.py [--minutes 10]``.
+Run by hand: ``python benchmarks/bench_process_bag.py [--minutes 10 | --samples N] [--runs 3]``
+(the start-up target's bag: ``--samples 100000``).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -140,6 +143,9 @@ def main() -> int:
     """Generate the bag, run both, print the figures."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--minutes', type=float, default=10.0, help='bag length (default 10)')
+    parser.add_argument('--samples', type=int, help='bag length in messages (instead of minutes)')
+    parser.add_argument('--runs', type=int, default=3,
+                        help='runs of process_bag on the bag, the median counts (default 3)')
     parser.add_argument('--rate', type=float, default=1000.0, help='message rate [Hz]')
     parser.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap',
                         help='storage of input and output (default mcap)')
@@ -150,22 +156,28 @@ def main() -> int:
                         help='run the naive baseline on this many messages and extrapolate '
                              '(0 = the whole bag; default 60000)')
     args = parser.parse_args()
-    count = round(args.minutes * 60 * args.rate)
+    count = args.samples or round(args.minutes * 60 * args.rate)
     with tempfile.TemporaryDirectory(prefix='bench_process_bag.') as tmp:
         tmp_path = Path(tmp)
         source = tmp_path / 'input'
         began = time.perf_counter()
         generate(source, count, args.rate, args.storage)
         size = sum(f.stat().st_size for f in source.iterdir())
-        print(f'input: {count:,} JointState messages ({args.minutes:g} min at {args.rate:g} Hz, '
-              f'{args.storage}, {size / 1e6:.0f} MB), generated in '
+        print(f'input: {count:,} JointState messages ({count / args.rate / 60:g} min at '
+              f'{args.rate:g} Hz, {args.storage}, {size / 1e6:.0f} MB), generated in '
               f'{time.perf_counter() - began:.1f} s')
 
-        elapsed, peak, summary = run_process_bag(source, tmp_path / 'output', args.storage)
+        runs = []
+        for run in range(args.runs):
+            shutil.rmtree(tmp_path / 'output', ignore_errors=True)
+            os.sync()
+            runs.append(run_process_bag(source, tmp_path / 'output', args.storage))
+        elapsed, peak, summary = sorted(runs)[len(runs) // 2]
         out_size = sum(f.stat().st_size for f in (tmp_path / 'output').iterdir())
         rate = count / elapsed
-        print(f'process_bag end to end: {elapsed:.2f} s, {rate:,.0f} samples/s, peak RSS '
-              f'{peak / 2**20:.0f} MiB, output {out_size / 1e6:.0f} MB')
+        print(f'process_bag end to end: {elapsed:.2f} s (median of {args.runs}: '
+              f'{", ".join(f"{t:.2f}" for t, _, _ in runs)} s), {rate:,.0f} samples/s, '
+              f'peak RSS {peak / 2**20:.0f} MiB, output {out_size / 1e6:.0f} MB')
         print(f'  its summary: {summary}')
 
         fallback_count = count if args.fallback_messages <= 0 else min(

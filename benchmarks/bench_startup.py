@@ -109,7 +109,8 @@ def main() -> int:
           f'PYTHONDONTWRITEBYTECODE={os.environ.get("PYTHONDONTWRITEBYTECODE", "(unset)")}')
     with tempfile.TemporaryDirectory(prefix='bench_startup.') as scratch:
         root = Path(scratch)
-        env = dict(os.environ, PYTHONPATH=str(REPO), PRR_DYNAMICS_CACHE_DIR=str(root / 'cache'))
+        path = os.pathsep.join(filter(None, [str(REPO), os.environ.get('PYTHONPATH')]))
+        env = dict(os.environ, PYTHONPATH=path, PRR_DYNAMICS_CACHE_DIR=str(root / 'cache'))
         one = root / 'one_second'
         generate(one, 1000, 1000.0, 'mcap')
         short = root / 'short'
