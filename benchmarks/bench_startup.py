@@ -92,7 +92,7 @@ def show(times: dict[str, list[float]], base: str) -> dict[str, float]:
     medians = {name: statistics.median(values) for name, values in times.items()}
     for name, values in times.items():
         print(f'  {name:<28} median {medians[name]:6.3f} s  (min {min(values):.3f}, max '
-              f'{max(values):.3f})  {medians[name] / medians[base]:5.2f}x {base}')
+              f'{max(values):.3f})  {medians[name] / medians[base]:5.2f}x the time of {base}')
     return medians
 
 
