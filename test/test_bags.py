@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import json
 import math
+import os
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 from bag_tools import (check_mcap_indexes, joint_state, JOINT_STATE, read_bag, serialize,
@@ -256,6 +260,41 @@ def test_reader_falls_back_on_overlapping_mcap_chunks(tmp_path):
     assert times.tolist() == sorted(times.tolist()) and len(times) == 40000
 
 
+def test_the_written_definitions_are_those_of_rosbags_jazzy_store():
+    """bag_writer's table of its types' definitions and hashes, against rosbags' Jazzy store."""
+    from prr_dynamics_ros.io.bag_writer import JAZZY_DEFINITIONS, message_definition
+    from prr_dynamics_ros.schema import effort_types, EFFORT_OUTPUTS, output_types
+    from rosbags.typesys import get_typestore, Stores
+    store = get_typestore(Stores.ROS2_JAZZY)
+    written = {msgtype for _, msgtype in [*output_types(['torque']),
+                                          *effort_types([out.name for out in EFFORT_OUTPUTS])]}
+    assert written <= set(JAZZY_DEFINITIONS)
+    for msgtype in [*JAZZY_DEFINITIONS, 'std_msgs/msg/String']:
+        assert message_definition(msgtype) == (store.generate_msgdef(msgtype, ros_version=2)[0],
+                                               store.hash_rihs01(msgtype)), msgtype
+
+
+def test_a_bag_without_message_definitions_is_read_with_jazzy_types(tmp_path):
+    """A sqlite3 bag without its message_definitions rows (as Humble's): Jazzy's types."""
+    import sqlite3
+    from rosbags.highlevel import AnyReader, AnyReaderError
+    path = write_bag(tmp_path / 'bag', 'sqlite3',
+                     {'/joint_states': (JOINT_STATE, _joint_messages(50))})
+    with sqlite3.connect(path / 'bag.db3') as database:
+        database.execute('DELETE FROM message_definitions')
+    with pytest.raises(AnyReaderError, match='no type definitions'):
+        AnyReader([path]).open()   # so the bag takes open_reader's second attempt
+    with bags.JointStateBag(path, '/joint_states') as bag:
+        assert bag.message_count == 50
+        raws = [raw for _, chunk in bag.chunks(20) for raw in chunk]
+        decoder = bag.decoder(NAMES)
+        states = decoder.decode(raws)
+        message = decoder.deserialize(raws[7])   # rosbags, with the types Jazzy's store gave
+    assert (states.status == Drop.OK).all()
+    np.testing.assert_array_equal(states.position[:, 0], np.arange(50))
+    assert list(message.name) == NAMES and message.position[0] == 7
+
+
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
 def test_writer_output_reads_back_with_rosbags(tmp_path, storage):
     """Uniform blocks and message-by-message writes, fast and public paths, same bags."""
@@ -300,8 +339,55 @@ def test_writer_output_reads_back_with_rosbags(tmp_path, storage):
 
 def test_fast_path_probe_passes_with_the_pinned_rosbags():
     """The private API this package uses is there and round-trips (else it runs slowly)."""
-    assert rosbags_fast.AVAILABLE, rosbags_fast.STATUS
-    assert rosbags_fast.STATUS == 'fast rosbags storage path'
+    assert rosbags_fast.available(), rosbags_fast.status()
+    assert rosbags_fast.status() == 'fast rosbags storage path'
+
+
+#: A child that records, with an audit hook, every file and directory it creates or opens
+#: for writing (outside __pycache__), while it runs CODE; prints them as JSON lines.
+_WRITES = """
+import json, os, sys
+made = []
+WRITE = os.O_WRONLY | os.O_RDWR | os.O_CREAT
+def hook(event, args):
+    if event in ('os.mkdir', 'tempfile.mkdtemp', 'tempfile.mkstemp'):
+        made.append([event, os.fspath(args[0])])
+    elif event == 'open' and isinstance(args[0], (str, bytes, os.PathLike)):
+        mode, flags = args[1], args[2]
+        writes = any(c in mode for c in 'wax+') if mode else bool(flags & WRITE)
+        if writes and '__pycache__' not in os.fsdecode(args[0]):
+            made.append([event, os.fsdecode(args[0])])
+sys.addaudithook(hook)
+{code}
+print(json.dumps(made))
+"""
+
+
+def _writes(code: str, tmp: Path) -> list[list[str]]:
+    """Run ``code`` in a fresh interpreter, temporary files under ``tmp``; return its writes."""
+    env = dict(os.environ, TMPDIR=str(tmp))
+    result = subprocess.run([sys.executable, '-c', _WRITES.format(code=code)], env=env,
+                            capture_output=True, text=True, timeout=120, check=True)
+    return json.loads(result.stdout.splitlines()[-1])
+
+
+def test_importing_the_io_layer_writes_nothing(tmp_path):
+    """The probe of the fast path is not run at import: no temporary bag, no file at all."""
+    written = _writes('import prr_dynamics_ros.io.bags, prr_dynamics_ros.io.rosbags_fast',
+                      tmp_path)
+    assert written == []
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_the_probe_runs_once_in_a_private_directory_it_removes(tmp_path):
+    """The first available() probes in a temporary directory, removed after; then reused."""
+    written = _writes('from prr_dynamics_ros.io import rosbags_fast\n'
+                      'assert rosbags_fast.available() and rosbags_fast.available()\n'
+                      'assert rosbags_fast.status() == "fast rosbags storage path"', tmp_path)
+    made = [path for event, path in written if event == 'tempfile.mkdtemp']
+    assert len(made) == 1 and Path(made[0]).parent == tmp_path
+    assert all(Path(path).is_relative_to(tmp_path) for _, path in written), written
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_no_private_rosbags_names_outside_the_adapter():

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import gc
 import hashlib
 import json
 import multiprocessing
@@ -415,10 +416,13 @@ def warm_up(job: Job) -> RobotModel:
     """
     Return the job's robot after running its estimator and dynamics once on synthetic samples.
 
-    What a process loads at its first bag (the estimator's scipy.signal, the
-    compiled batch kernel) is loaded here: the client does it once before
-    forking its workers, instead of each worker at its first bag.  1 s of
-    samples at 1 kHz at rest; the batch is of 2 samples (no batch threads).
+    What a process loads at its first bag (the estimator's kernels at 1 kHz,
+    the compiled batch kernel, the probe of the fast bag path and the output
+    topics' message definitions, :func:`.bags.prepare_writing`) is loaded
+    here: the client does it once before forking its workers, instead of each
+    worker at its first bag.  1 s of samples at 1 kHz at rest; the batch is of
+    2 samples (no batch threads).  Parquet's pyarrow is not imported: it
+    starts a thread (jemalloc's) at import, and forking is safe without.
     """
     model = robot_model(job.robot, job.robot_files)
     options = dict(job.options)
@@ -429,6 +433,7 @@ def warm_up(job: Job) -> RobotModel:
     derivatives.push(stamps, rest, rest, np.ones(WARM_UP_SAMPLES, bool))
     q, qd, qdd = derivatives.pop(True)
     model.inverse_dynamics(q[:2], qd[:2], qdd[:2])
+    bags.prepare_writing(published_terms(model), job.storage)
     return model
 
 
@@ -441,6 +446,7 @@ def _run_pool(jobs: Sequence[Job], workers: int, report: Report,
             warm_up(jobs[0])
         except Exception:   # noqa: BLE001 - only a head start: each bag reports its own error
             pass
+        gc.freeze()   # the workers' collections skip (and so do not copy) what they inherit
     context = multiprocessing.get_context(method)
     executor = ProcessPoolExecutor(workers, mp_context=context, initializer=_pool_initializer,
                                    initargs=(max(1, (os.cpu_count() or 1) // workers),))
@@ -734,5 +740,6 @@ def main_many(argv: Sequence[str] | None = None) -> int:
 
 if __name__ == '__main__':
     # The imported module's, so that the jobs sent to workers name their module, not __main__.
+    from prr_dynamics_ros.entry import run_frozen
     from prr_dynamics_ros.tools import fleet
-    sys.exit(fleet.main_many())
+    sys.exit(run_frozen(fleet.main_many))

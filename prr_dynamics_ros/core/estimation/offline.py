@@ -26,6 +26,7 @@ accuracy measured against MuJoCo.  The live estimators are in
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Sequence
 
@@ -141,26 +142,59 @@ def polynomial_kernels(offsets: Sequence[int], width: int, degree: int, ratio: f
     (len(offsets), 2, 2, width): [offset, derivative (q̇, q̈), source (q, q̇),
     sample], so that q̇ = Σ w[.,0,0]·q + Σ w[.,0,1]·q̇_measured, and q̈ likewise.
     """
-    index = np.arange(width, dtype=float)
-    out = np.zeros((len(offsets), 2, 2, width))
+    offset = np.asarray(offsets, dtype=float)[:, None, None]  # every offset at once
+    index = np.arange(width, dtype=float)[:, None]
     powers = np.arange(degree + 1)
-    for row, offset in enumerate(offsets):
-        reach = max(offset, width - 1 - offset) + 1.0
-        u = (index - offset) / reach
-        weight = (1.0 - np.abs(u) ** 3) ** 3
-        scale = reach * period  # seconds per unit of u
-        value = u[:, None] ** powers  # (width, degree + 1)
-        slope = np.zeros_like(value)
-        slope[:, 1:] = powers[1:] * value[:, :-1]
-        velocity_weight = ratio / scale ** 2
-        normal = (value * weight[:, None]).T @ value
-        normal += velocity_weight * (slope * weight[:, None]).T @ slope
-        inverse = np.linalg.inv(normal)
-        for derivative, factor in ((1, 1.0 / scale), (2, 2.0 / scale ** 2)):
-            out[row, derivative - 1, 0] = factor * weight * (value @ inverse[derivative])
-            out[row, derivative - 1, 1] = (factor * weight * velocity_weight * scale
-                                           * (slope @ inverse[derivative]))
+    reach = np.maximum(offset, width - 1 - offset) + 1.0
+    u = (index - offset) / reach  # (offsets, width, 1)
+    weight = (1.0 - np.abs(u) ** 3) ** 3
+    scale = reach * period  # seconds per unit of u
+    # u ** powers, (offsets, width, degree + 1), as |u| ** powers with the sign of the odd
+    # powers: pow() of a negative u takes a path 15x slower (60 ms for a window at 1 kHz)
+    value = np.abs(u) ** powers
+    value[..., 1::2] = np.copysign(value[..., 1::2], u)
+    slope = np.zeros_like(value)
+    slope[..., 1:] = powers[1:] * value[..., :-1]
+    velocity_weight = ratio / scale ** 2
+    normal = np.swapaxes(value * weight, 1, 2) @ value
+    normal += velocity_weight * np.swapaxes(slope * weight, 1, 2) @ slope
+    inverse = np.linalg.inv(normal)  # (offsets, degree + 1, degree + 1)
+    out = np.empty((len(offset), 2, 2, width))
+    for derivative, factor in ((1, 1.0 / scale), (2, 2.0 / scale ** 2)):
+        row = inverse[:, derivative, :, None]
+        out[:, derivative - 1, 0] = (factor * weight * (value @ row))[..., 0]
+        out[:, derivative - 1, 1] = (factor * weight * velocity_weight * scale
+                                     * (slope @ row))[..., 0]
     return out
+
+
+@functools.lru_cache(maxsize=64)
+def _window_kernels(width: int, degree: int, ratio: float, period: float) -> np.ndarray:
+    """
+    Return :func:`polynomial_kernels` at every offset of the window, read-only.
+
+    Cached for the process: a bag after the first (same rate and noise)
+    computes none.
+    """
+    kernels = polynomial_kernels(range(width), width, degree, ratio, period)
+    kernels.flags.writeable = False
+    return kernels
+
+
+def fft_size(count: int) -> int:
+    """Return the smallest 2^a·3^b·5^c ≥ ``count``: lengths numpy's FFT transforms fastest."""
+    best = 1 << max(0, count - 1).bit_length()
+    five = 1
+    while five < best:
+        three = five
+        while three < best:
+            size = three
+            while size < count:
+                size *= 2
+            best = min(best, size)
+            three *= 3
+        five *= 5
+    return best
 
 
 def _lagrange4(nodes: np.ndarray, points: np.ndarray, first: np.ndarray) -> np.ndarray:
@@ -278,7 +312,6 @@ class ChunkedDerivatives:
         self._last: int | None = None
         self._out: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._pending = self._count = 0
-        self._kernels: dict[tuple[int, float], np.ndarray] = {}
 
     @property
     def pending(self) -> int:
@@ -381,11 +414,7 @@ class ChunkedDerivatives:
 
     def _kernel(self, width: int, period: float, ratio: float) -> np.ndarray:
         """Return the kernels of :func:`polynomial_kernels` for all offsets (cached)."""
-        key = (width, period, ratio)
-        if key not in self._kernels:
-            self._kernels[key] = polynomial_kernels(range(width), width, self.degree, ratio,
-                                                    period)
-        return self._kernels[key]
+        return _window_kernels(width, self.degree, ratio, period)
 
     def _smooth(self, segment: _Segment) -> None:
         """Local polynomial: queue the rows whose estimate is final."""
@@ -393,8 +422,11 @@ class ChunkedDerivatives:
         if not segment.period:
             if rows < 65 and not segment.closed:
                 return
-            steps = np.diff(segment.stamp[:65]) * 1e-9
-            segment.period = float(np.median(steps))
+            steps = np.sort(np.diff(segment.stamp[:65]) * 1e-9)
+            # the median, as np.median gives it (which imports numpy.ma, 15 ms, to check)
+            middle = len(steps) // 2
+            segment.period = float(steps[middle] if len(steps) % 2 else
+                                   (steps[middle - 1] + steps[middle]) / 2)
         period = segment.period
         half = max(self.degree + 1, round(self.half_window / period))
         width = 2 * half + 1
@@ -435,16 +467,8 @@ class ChunkedDerivatives:
         nodes = np.clip(nodes, 0, rows - 4)
         sources = [segment.q] + ([segment.qd] if segment.measured else [])
         on_grid = _interpolate(t, sources, grid, nodes)
-        qd_grid = np.empty((k_hi - k_lo + 1, self.dof))
-        qdd_grid = np.empty_like(qd_grid)
         ratios = self.ratio if segment.measured else np.zeros(self.dof)
-        for ratio in np.unique(ratios):
-            joints = np.flatnonzero(ratios == ratio)
-            kernel = self._kernel(width, period, float(ratio))
-            for k_row, derivative in ((qd_grid, 0), (qdd_grid, 1)):
-                k_row[:, joints] = self._apply(kernel, derivative,
-                                               [x[:, joints] for x in on_grid],
-                                               g_lo, k_lo, k_hi, half, top)
+        qd_grid, qdd_grid = self._fits(width, period, ratios, on_grid, g_lo, k_lo, k_hi, top)
         cells = np.arange(k_lo, k_hi + 1) * period
         back = first - k_lo
         qd, qdd = _interpolate(cells, [qd_grid, qdd_grid], t[lo:hi], back)
@@ -455,34 +479,51 @@ class ChunkedDerivatives:
             keep = int(np.searchsorted(t, grid_from * period)) - 2
             segment.trim(max(0, min(keep, segment.done)))
 
-    @staticmethod
-    def _apply(kernel: np.ndarray, derivative: int, on_grid: list[np.ndarray], g_lo: int,
-               k_lo: int, k_hi: int, half: int, top: int | None) -> np.ndarray:
-        """Return q̇ (``derivative`` 0) or q̈ (1) at grid k_lo .. k_hi (values from g_lo)."""
-        from scipy.signal import oaconvolve  # here: scipy.signal takes ~1 s to import, and
-        # every tool imports this module (through the node settings) for its constants
-        width = 2 * half + 1
-        out = np.empty((k_hi - k_lo + 1, on_grid[0].shape[1]))
+    def _fits(self, width: int, period: float, ratios: np.ndarray, on_grid: list[np.ndarray],
+              g_lo: int, k_lo: int, k_hi: int, top: int | None) -> np.ndarray:
+        """
+        Return q̇ and q̈ of the fits at grid points k_lo .. k_hi: shape (2, K, n).
+
+        ``on_grid``: q (and the measured q̇) on the grid from point ``g_lo``;
+        ``ratios``: σ_q²/σ_v² per joint.  Inside, every fit has the same
+        centred kernel: one correlation per source, by FFT (numpy's), over
+        every joint at once; near the ends of a closed segment each fit has
+        the kernel of its own offset in the window.
+        """
+        half = width // 2
+        groups = [(self._kernel(width, period, float(ratio)), np.flatnonzero(ratios == ratio))
+                  for ratio in np.unique(ratios)]
+        out = np.empty((2, k_hi - k_lo + 1, self.dof))
         inner_lo = max(k_lo, half)
         inner_hi = k_hi if top is None else min(k_hi, top - half)
         if inner_hi >= inner_lo:
-            total = 0.0
-            for source, values in enumerate(on_grid):
-                window = values[inner_lo - half - g_lo:inner_hi + half + 1 - g_lo]
-                base = window[:1]  # the kernels ignore constants: keeps the FFT exact
-                total = total + oaconvolve(window - base if source == 0 else window,
-                                           kernel[half, derivative, source, ::-1, None],
-                                           mode='valid', axes=0)
-            out[inner_lo - k_lo:inner_hi + 1 - k_lo] = total
+            lo, hi = inner_lo - half - g_lo, inner_hi + half + 1 - g_lo
+            size = fft_size(hi - lo)
+            # the kernels ignore constants: positions less their first value keep the FFT exact
+            spectra = [np.fft.rfft(values[lo:hi] - values[lo] if source == 0 else values[lo:hi],
+                                   size, axis=0) for source, values in enumerate(on_grid)]
+            taps = np.empty((2, len(on_grid), width, self.dof))  # [derivative, source, tap, joint]
+            for kernel, joints in groups:
+                taps[..., joints] = kernel[half, :, :len(on_grid), ::-1, None]
+            taps = np.fft.rfft(taps, size, axis=2)
+            for derivative in range(2):
+                total = sum(spectrum * taps[derivative, source]
+                            for source, spectrum in enumerate(spectra))
+                out[derivative, inner_lo - k_lo:inner_hi + 1 - k_lo] = np.fft.irfft(
+                    total, size, axis=0)[width - 1:hi - lo]
         ks = np.arange(k_lo, k_hi + 1)
         ks = ks[(ks < half) | (ks > (top - half if top is not None else k_hi))]
         if len(ks):
             start = np.where(ks < half, 0, (top if top is not None else 0) - width + 1)
             offset = ks - start
             rows = start[:, None] + np.arange(width) - g_lo
-            value = sum(np.einsum('kw,kwj->kj', kernel[offset, derivative, source],
-                                  values[rows]) for source, values in enumerate(on_grid))
-            out[ks - k_lo] = value
+            windows = [values[rows] for values in on_grid]  # (len(ks), width, n)
+            for kernel, joints in groups:
+                for derivative in range(2):
+                    out[derivative, ks[:, None] - k_lo, joints] = sum(
+                        np.einsum('kw,kwj->kj', kernel[offset, derivative, source],
+                                  window[:, :, joints])
+                        for source, window in enumerate(windows))
         return out
 
     def _short_fit(self, segment: _Segment, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
