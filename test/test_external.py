@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 from prr_dynamics_ros.core.effort.collision import collisions
-from prr_dynamics_ros.core.effort.external import contact_wrench, measured_total_torque
+from prr_dynamics_ros.core.effort.external import (contact_wrench, ExternalTorqueStream,
+                                                   measured_total_torque)
 from prr_dynamics_ros.core.effort.observer import momentum_observer, MomentumObserver
 from pinocchio_sim import DT, simulate
 from prr_dynamics_ros.core.dynamics.kinematics import geometric_jacobian
@@ -109,3 +110,58 @@ def test_measured_total_torque_by_effort_kind():
         measured_total_torque(effort, gravity, 'gravity_compensated'), [11.0, 18.0, 33.0])
     with pytest.raises(ValueError, match='effort kind'):
         measured_total_torque(effort, gravity, 'ignore')
+
+
+@pytest.fixture(scope='module')
+def pushed_throughout():
+    """Simulate 4 s of the UR5 pushed at its tip all along."""
+    run = simulate(UR5, (0, 0, -9.81), 4.0, HOME, np.linspace(0.2, 0.4, 6),
+                   np.linspace(0.3, 0.8, 6), force=lambda t: FORCE)
+    return run.t, run.q, run.qd, run.tau, run.tau_ext
+
+
+@pytest.mark.parametrize('cut', ['gap', 'no effort'])
+@pytest.mark.parametrize('chunks', [1, 2])
+def test_offline_observer_restarts_after_a_break_as_the_live_one(pushed_throughout, cut,
+                                                                 chunks):
+    """
+    2 s missing from the recording (or 2 s of samples without effort): the observer restarts.
+
+    After the break the offline estimate is the live observer's after its
+    reset: r = 0 at the first sample, then the lag towards the push again
+    (gain 10/s: a 0.1 s time constant, so a carried-over state would show the
+    whole push at once).
+    """
+    times, q, qd, tau, tau_ext = pushed_throughout
+    model = load_urdf(UR5, gravity=(0, 0, -9.81))
+    gain = 10.0
+    missing = (times >= 1.0) & (times < 3.0)
+    keep = ~missing if cut == 'gap' else np.ones(len(times), bool)
+    effort = tau.copy()
+    if cut == 'no effort':
+        effort[missing] = np.nan
+    stamps = np.round(times[keep] * 1e9).astype(np.int64)
+    q, qd, effort, tau_ext = q[keep], qd[keep], effort[keep], tau_ext[keep]
+    stream = ExternalTorqueStream(model, 'total', 'observer', gain=gain)
+    edges = np.linspace(0, len(stamps), chunks + 1).astype(int)
+    has, estimate = [], []
+    for begin, end in zip(edges[:-1], edges[1:]):
+        rows = slice(begin, end)
+        dynamics = model.inverse_dynamics(q[rows], qd[rows], np.zeros_like(q[rows]))
+        part = stream.push(stamps[rows], q[rows], qd[rows], dynamics, effort[rows])
+        has.append(part[0])
+        estimate.append(part[1])
+    has, estimate = np.concatenate(has), np.concatenate(estimate)
+    after = np.flatnonzero(has & (stamps >= 3.0e9))
+    assert after[0] == np.flatnonzero(stamps >= 3.0e9)[0]
+    first = estimate[np.searchsorted(np.flatnonzero(has), after[0])]
+    push = np.linalg.norm(tau_ext[after[0]])
+    assert np.linalg.norm(first) <= 0.5 * push, np.linalg.norm(first) / push
+    live = MomentumObserver(model.dof, gain)   # as reset by the live pipeline at the break
+    terms = model.inverse_dynamics(q, qd, np.zeros_like(q))
+    expected = [live.update(stamps[k] * 1e-9, terms.mass_matrix[k].ravel().tolist(),
+                            qd[k].tolist(), effort[k].tolist(), terms.coriolis[k].tolist(),
+                            terms.gravity[k].tolist(), terms.friction[k].tolist())
+                for k in after]
+    got = estimate[np.searchsorted(np.flatnonzero(has), after)]
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-6 * np.abs(expected).max())

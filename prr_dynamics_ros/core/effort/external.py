@@ -186,8 +186,9 @@ class ExternalTorqueStream:
     Settings as :class:`ExternalTorqueStage`.  ``direct`` uses the offline
     estimator's q̈ (through the dynamics given); ``observer`` runs
     :func:`momentum_observer` over each gap-free stretch of samples with
-    effort, carried across chunks: it restarts after a gap of more than
-    ``max_gap`` s or a sample without effort.
+    effort, carried across chunks: it restarts (r = 0 at the first sample,
+    as the live stage after its reset) after a gap of more than ``max_gap``
+    s or a sample without effort, inside a chunk or between two.
     """
 
     def __init__(self, model: Any, kind: str = 'total', method: str = DEFAULT_METHOD,
@@ -242,7 +243,9 @@ class ExternalTorqueStream:
         last = self._last if rows[0] == 0 else None
         if last is not None and stamps[0] - last[0][0] > self.max_gap_ns:
             last = None
-        for begin, end in zip(edges[:-1], edges[1:]):
+        for stretch, (begin, end) in enumerate(zip(edges[:-1], edges[1:])):
+            if stretch:
+                last = None   # after a gap or samples without effort: it restarts from zero
             part = [c[begin:end] for c in columns]
             initial = None
             if last is not None:
