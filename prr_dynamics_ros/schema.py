@@ -60,7 +60,8 @@ TERM_NAMES: tuple[str, ...] = tuple(term.name for term in TERMS)
 #: others) while a known wrench applies (``~/tool_wrench``, geometry_msgs/WrenchStamped: the
 #: wrench the environment applies to the robot, at the origin of the link ``frame_id`` and in
 #: its frame).  It is −Jᵀ·w, and τ on ``~/torque`` includes it: τ = τ_rnea − Jᵀ·w, as
-#: Pinocchio's ``rnea(..., fext)``.  Not a field of Dynamics: the motion alone does not give it.
+#: Pinocchio's ``rnea(..., fext)``; so does the model torque of τ_ext, which is what the
+#: environment applies beyond w.  Not a field of Dynamics: the motion alone does not give it.
 WRENCH_TORQUE = Term('wrench_torque', 'known wrench −Jᵀw',
                      '−Jᵀ·w, the joint effort of the known wrench w applied to the robot; '
                      'published while a ~/tool_wrench applies', lambda model: False)

@@ -12,6 +12,8 @@ from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+from prr_dynamics_ros.core.dynamics.kinematics import wrench_torque
+from prr_dynamics_ros.core.effort.external import ExternalTorqueStage
 from prr_dynamics_ros.core.estimation.live import FloatBackwardDifference
 from prr_dynamics_ros.core.live import LivePipeline, LiveSample
 from prr_dynamics_ros.schema import Drop
@@ -102,6 +104,52 @@ def test_pipeline_permuted_and_extra_joints_leave_inputs_untouched():
     exact = model.inverse_dynamics(result.q, result.qd, result.qdd)
     assert np.allclose(result.terms['torque'], exact.torque, rtol=0, atol=1e-12)
     assert np.allclose(result.mass_matrix, exact.mass_matrix.ravel(), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize('method', ['direct', 'observer'])
+def test_pipeline_known_wrench_is_in_the_model_torque_before_the_external_torque(method):
+    """
+    Efforts that hold a known tool force F: with F given, τ_ext ≈ 0 and no collision.
+
+    The report trajectory, exact; the efforts are τ_rnea − Jᵀ·[F; 0] (F on the
+    tip link, in its frame).  Given the wrench, τ includes −Jᵀw (= the efforts)
+    and τ_ext is zero; without it, τ_ext is Jᵀw (and the flag rises).
+    """
+    from bag_tools import trajectory
+
+    model = load_robot()
+    samples = trajectory(1.0)
+    force = np.array([0.0, 80.0, -60.0])
+    load = wrench_torque(model.chain, samples.q, force, np.zeros(3))
+    effort = model.inverse_dynamics(samples.q, samples.qd, samples.qdd).torque - load
+    got = {}
+    for given in (True, False):
+        stage = ExternalTorqueStage(model, 'total', method, thresholds=[5.0, 5.0, 5.0])
+        pipeline = LivePipeline(model, external=stage)
+        rows, flags = [], []
+        for k, stamp in enumerate(samples.stamp_ns.tolist()):
+            result = pipeline.process(stamp, NAMES, samples.q[k].tolist(),
+                                      samples.qd[k].tolist(), effort[k].tolist(),
+                                      (3, force, np.zeros(3)) if given else None)
+            if result.__class__ is LiveSample:
+                rows.append((k, result))
+                flags.append(stage.colliding)
+        got[given] = rows, flags
+    rows, flags = got[True]
+    scale = np.abs(load).max()
+    tau = np.array([r.external for _, r in rows])
+    assert np.abs(tau).max() <= 0.01 * scale, np.abs(tau).max(axis=0)
+    assert not any(flags)
+    for k, result in rows[::100]:
+        np.testing.assert_allclose(result.wrench_torque, -load[k], rtol=0, atol=1e-9 * scale)
+        np.testing.assert_allclose(result.terms['torque'], effort[k], rtol=0,
+                                   atol=1e-3 * scale)
+    rows, flags = got[False]
+    assert all(r.wrench_torque is None for _, r in rows)
+    tau = np.array([r.external for _, r in rows])
+    np.testing.assert_allclose(tau[-100:], load[[k for k, _ in rows[-100:]]], rtol=0,
+                               atol=0.01 * scale)
+    assert any(flags)
 
 
 @pytest.mark.parametrize('n', [1, 3, 7])

@@ -148,3 +148,57 @@ def test_invalid_effort_parameters_exit_2_naming_them(colcon_install):
         assert result.returncode == 2, result.stderr
         assert f'invalid parameter: {name}' in result.stdout + result.stderr
         assert 'Traceback' not in result.stdout + result.stderr
+
+
+def test_known_tool_wrench_is_not_external_torque(colcon_install, context, processes, peers,
+                                                  tmp_path):
+    """
+    A known wrench on ``~/tool_wrench`` and efforts that include it: τ_ext ≈ 0, no collision.
+
+    The efforts are the core's τ at the exact state minus Jᵀ·[F; 0] (the motors
+    hold the tool's force F on the tip link); ``~/torque`` includes −Jᵀw, so
+    it equals the measured effort, and the effort stage compares the same.
+    Both estimators: ``direct`` (exact with exact input) and ``observer``.
+    """
+    model = load_robot()
+    for method in ('direct', 'observer'):
+        name = f'kw_{method}'
+        node = Process(colcon_install, 'inverse_dynamics_node', [
+            '--ros-args', '-r', f'__node:={name}', '-r', f'joint_states:=/{name}_in',
+            '-p', f'external_method:={method}', '-p', 'estimator:=finite_difference',
+            '-p', 'collision_thresholds:=[5.0, 5.0, 5.0]', '-p', 'tool_wrench_timeout:=600.0'],
+            tmp_path / f'{name}.log')
+        processes.append(node)
+        peer = Peer(context, f'/{name}_in', f'/{name}')
+        peers.append(peer)
+        got: dict[str, list] = {'external_torque': [], 'collision': []}
+        qos = QoSProfile(depth=10000)
+        subscriptions = [
+            peer.node.create_subscription(kind, f'/{name}/{topic}', got[topic].append, qos)
+            for topic, kind in (('external_torque', JointState), ('collision', Bool))]
+        tool = peer.node.create_publisher(WrenchStamped, f'/{name}/tool_wrench',
+                                          QoSProfile(depth=10))
+        peer.wait_connected()
+        peer.spin_until(lambda: all(s.get_publisher_count() for s in subscriptions)
+                        and tool.get_subscription_count() >= 1, 20, 'the effort topics')
+        known = WrenchStamped()
+        known.header.frame_id = 'link3'
+        known.wrench.force.x, known.wrench.force.y, known.wrench.force.z = FORCE
+        tool.publish(known)
+        peer.spin_until(lambda: 'applying the wrench' in node.output(), 20, 'the wrench')
+        k = peer.prime(NAMES, -50)
+        ks = list(range(k + 10, k + 410))
+        messages = [_message(j, True, True, model) for j in ks]
+        peer.send(messages, [stamp_ns(m) for m in messages])
+        peer.spin_until(lambda: len(got['external_torque']) == 400, 20, 'τ_ext of every sample')
+        tau = np.array([m.effort for m in got['external_torque']])
+        load = np.abs(np.array([m.effort for m in messages]) - np.array(
+            [model.inverse_dynamics(*sample(j)[1:]).torque for j in ks])).max()
+        assert load > 20.0   # the tool's force is a large part of the efforts
+        assert np.abs(tau).max() <= 0.01 * load, (method, np.abs(tau).max(axis=0))
+        for message in messages[::50]:
+            torque = peer.outputs(stamp_ns(message))[f'/{name}/torque'].effort
+            np.testing.assert_allclose(torque, message.effort, rtol=0, atol=0.01 * load)
+        assert not any(m.data for m in got['collision'])
+        assert node.stop() == 0
+        assert 'collision at' not in node.output()

@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
+from .dynamics.wrench import wrench_effort
 from .effort.external import ExternalTorqueStage
 from .estimation.live import FloatBackwardDifference, FloatKalman, LowPass
 from .estimation.settings import (encoder_resolution, LIVE_METHODS, per_joint, SNAP_NOISE,
@@ -45,18 +46,22 @@ class LiveSample:
     ``inertia``, ``coriolis``, ``gravity``, ``friction`` (N or N·m each);
     ``mass_matrix``: B(q) row-major, n·n values.  All lists of floats.
     ``external``: τ_ext (n floats) when the pipeline has an external-torque
-    stage and the sample carried efforts, else ``None``.
+    stage and the sample carried efforts, else ``None``.  ``wrench_torque``:
+    −Jᵀw of the known wrench the sample was given (already in ``torque``), or
+    ``None``.
     """
 
-    __slots__ = ('q', 'qd', 'qdd', 'terms', 'mass_matrix', 'external')
+    __slots__ = ('q', 'qd', 'qdd', 'terms', 'mass_matrix', 'external', 'wrench_torque')
 
     def __init__(self, q: list[float], qd: list[float], qdd: list[float],
                  terms: dict[str, list[float]], mass_matrix: list[float],
-                 external: list[float] | None = None) -> None:
+                 external: list[float] | None = None,
+                 wrench_torque: list[float] | None = None) -> None:
         self.q, self.qd, self.qdd = q, qd, qdd
         self.terms = terms
         self.mass_matrix = mass_matrix
         self.external = external
+        self.wrench_torque = wrench_torque
 
 
 class LivePipeline:
@@ -169,7 +174,8 @@ class LivePipeline:
             self.external.reset()
 
     def process(self, stamp_ns: int, names: Sequence[str], position: Sequence[float],
-                velocity: Sequence[float], effort: Sequence[float] = ()
+                velocity: Sequence[float], effort: Sequence[float] = (),
+                wrench: tuple[int, Sequence[float], Sequence[float]] | None = None
                 ) -> LiveSample | Drop | None:
         """
         Take one sample; return its :class:`LiveSample`, a drop reason, or ``None``.
@@ -177,8 +183,13 @@ class LivePipeline:
         ``stamp_ns``: the sample time [ns]; ``names``, ``position``,
         ``velocity``: as in sensor_msgs/JointState, in any joint order
         (``velocity`` may be empty), and ``effort`` (may be empty; read
-        only with an external-torque stage).  ``None`` means the estimators
-        are still warming up.  The inputs are not modified.
+        only with an external-torque stage).  ``wrench``: a known wrench on
+        the robot, (body, force [N], moment [N·m]) at the body's frame origin
+        in its frame (:func:`~.dynamics.wrench.body_wrench`): its joint effort
+        −Jᵀw is part of τ (``torque``, :attr:`LiveSample.wrench_torque`) before
+        τ_ext is computed, so that τ_ext is what the environment applies
+        beyond it.  ``None`` means the estimators are still warming up.  The
+        inputs are not modified.
         """
         count = len(names)
         external = self.external
@@ -239,9 +250,13 @@ class LivePipeline:
             return self._drop(Drop.NOT_FINITE_RESULT)
         self.processed += 1
         terms = {name: values[i * n:(i + 1) * n] for i, name in enumerate(TERM_NAMES)}
+        known = None
+        if wrench is not None:
+            known = wrench_effort(model.chain, q, *wrench).tolist()
+            terms['torque'] = [t + e for t, e in zip(terms['torque'], known)]
         tau_ext = None
         if tau_measured is not None:
-            tau_ext = external.update(stamp_ns, qd, terms, mass, tau_measured)
+            tau_ext = external.update(stamp_ns, qd, terms, mass, tau_measured, known)
         elif external is not None:
             external.reset()
-        return LiveSample(q, qd, qdd, terms, mass, tau_ext)
+        return LiveSample(q, qd, qdd, terms, mass, tau_ext, known)

@@ -474,10 +474,10 @@ class InverseDynamicsNode(Node):
             return
         stamp = message.sec * 1_000_000_000 + message.nanosec
         result = self.pipeline.process(stamp, message.name, message.position, message.velocity,
-                                       message.effort)
+                                       message.effort, self.wrench.current())
         if result.__class__ is live.LiveSample:
-            if self.wrench.applied is not None:
-                self.wrench.apply(result, message.sec, message.nanosec, message.frame_id)
+            if result.wrench_torque is not None:
+                self.wrench.publish(result, message.sec, message.nanosec, message.frame_id)
             outputs = self.encoder.encode(message.sec, message.nanosec, message.frame_id,
                                           result.q, result.qd, result.terms, result.mass_matrix)
             for publisher, output in zip(self._output_publishers, outputs):

@@ -7,7 +7,10 @@ load, a known tool force), at the origin of the link its header's
 ``frame_id`` names (the tip link when empty) and in that link's frame.
 While it applies, each sample's τ includes −Jᵀ·w (τ = τ_rnea − Jᵀ·w, as
 Pinocchio's ``fext``), and that term is published on ``~/wrench_torque``
-(sensor_msgs/JointState, ``effort``, with the input's header).  A wrench
+(sensor_msgs/JointState, ``effort``, with the input's header).  It is
+applied before the effort stage: τ_ext on ``~/external_torque`` (and the
+collision flag) is what the environment applies beyond the known wrench, and
+``~/torque`` − measured effort stays τ_ext (``direct``).  A wrench
 older than ``tool_wrench_timeout`` (s, by arrival on the steady clock) stops
 being applied, with a warning.  A wrench with NaN/inf or an unknown frame is
 refused with a warning; the previous one stays until it times out.
@@ -24,7 +27,7 @@ from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
 
 from .. import schema
-from ..core.dynamics.wrench import body_wrench, link_frames, wrench_effort
+from ..core.dynamics.wrench import body_wrench, link_frames
 
 
 class WrenchInput:
@@ -67,8 +70,10 @@ class WrenchInput:
         node._throttled(key, f'refused a wrench on {self.subscription.topic_name}: {reason}; '
                              f'{self.refused} refused so far')
 
-    def apply(self, sample: Any, sec: int, nanosec: int, frame_id: str) -> None:
-        """Add the wrench's term to ``sample``'s τ and publish it, or expire the wrench."""
+    def current(self) -> tuple[int, Any, Any] | None:
+        """Return the wrench to apply, (body, force, moment), or ``None`` (expired: warned)."""
+        if self.applied is None:
+            return None
         body, f, mu, arrived = self.applied
         age = (time.monotonic_ns() - arrived) * 1e-9
         if age > self.node.settings['tool_wrench_timeout']:
@@ -76,11 +81,13 @@ class WrenchInput:
             self.node.get_logger().warning(
                 f'the wrench of {self.subscription.topic_name} is {age:.2f} s old (timeout '
                 f'{self.node.settings["tool_wrench_timeout"]:g} s): no longer applied')
-            return
-        effort = wrench_effort(self.node.model.chain, sample.q, body, f, mu).tolist()
-        sample.terms['torque'] = [t + e for t, e in zip(sample.terms['torque'], effort)]
+            return None
+        return body, f, mu
+
+    def publish(self, sample: Any, sec: int, nanosec: int, frame_id: str) -> None:
+        """Publish ``sample``'s −Jᵀw (:attr:`~..core.live.LiveSample.wrench_torque`)."""
         message = JointState(name=self.node.model.joint_names, position=sample.q,
-                             velocity=sample.qd, effort=effort)
+                             velocity=sample.qd, effort=sample.wrench_torque)
         message.header.stamp.sec, message.header.stamp.nanosec = sec, nanosec
         message.header.frame_id = frame_id
         self.publisher.publish(message)

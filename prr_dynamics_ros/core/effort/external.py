@@ -149,17 +149,24 @@ class ExternalTorqueStage:
             self.colliding, self.over = False, []
 
     def update(self, stamp_ns: int, qd: Sequence[float], terms: dict[str, Sequence[float]],
-               mass_matrix: Sequence[float], effort: Sequence[float]) -> list[float]:
+               mass_matrix: Sequence[float], effort: Sequence[float],
+               known: Sequence[float] | None = None) -> list[float]:
         """
         Return τ_ext (n floats) at one sample and update :attr:`colliding`.
 
         ``stamp_ns`` [ns], increasing; ``qd`` the q̇ used; ``terms`` the
         sample's dynamics by term name; ``mass_matrix`` B(q) row-major;
-        ``effort`` the measured effort, all in model joint order.
+        ``effort`` the measured effort, all in model joint order.  ``known``:
+        the joint effort −Jᵀw of a known wrench w on the robot, already in
+        ``terms['torque']`` (τ_model = τ_rnea − Jᵀw), or ``None``: τ_ext is
+        then what the environment applies beyond w.
         """
         gravity = terms['gravity']
         measured = (effort if self.kind == 'total'
                     else [e + g for e, g in zip(effort, gravity)])
+        if known is not None and self._observer is not None:
+            # the observer's model has no τ term: the wrench's Jᵀw joins the measured input
+            measured = [m - k for m, k in zip(measured, known)]
         if self._observer is None:
             tau = [t - m for t, m in zip(terms['torque'], measured)]
         else:
