@@ -61,3 +61,54 @@ def test_a_stop_signal_inside_a_library_exec(tmp_path, bag, tool, signal_name, c
     assert result.returncode == code, result.stderr
     assert result.stderr == f'{name}: {word}{outcome}\n'
     assert list(out.iterdir()) == [], 'an output or a temporary file was left'
+
+
+@pytest.mark.parametrize('tool', ['process_bag', 'plot_dynamics', 'symbolic'])
+def test_a_stop_signal_inside_the_commit_leaves_a_complete_output(tmp_path, bag, monkeypatch,
+                                                                  capsys, tool):
+    """
+    SIGINT between the two renames of replacing an output: the new output is in place.
+
+    The commit moves the old output aside, then the new one into place; the
+    signal comes right after the first rename (``os.replace`` wrapped to send
+    it).  The commit holds it back until both are done: the tool then stops
+    (130) with the new output complete, not with neither.
+    """
+    import signal
+    from pathlib import Path
+
+    from prr_dynamics_ros.tools import plot_dynamics, process_bag, symbolic
+
+    out = tmp_path / 'out'
+    out.mkdir()
+    processed = tmp_path / 'processed'
+    assert process_bag.main([str(bag), str(processed), '--quiet']) == 0
+    module, target, args = {
+        'process_bag': (process_bag, out / 'result', [bag, out / 'result', '--overwrite',
+                                                      '--quiet']),
+        'plot_dynamics': (plot_dynamics, out / 'result.png',
+                          [processed, '--output', out / 'result.png']),
+        'symbolic': (symbolic, out / 'result.md', ['--output', out / 'result.md']),
+    }[tool]
+    if tool == 'process_bag':
+        target.mkdir()
+        (target / 'old').write_text('the previous output')
+    else:
+        target.write_text('the previous output')
+    replace = os.replace
+
+    def interrupted_replace(source, destination):
+        replace(source, destination)
+        if Path(destination).parent.name.endswith('.old'):  # the old output moved aside
+            os.kill(os.getpid(), signal.SIGINT)
+
+    capsys.readouterr()
+    monkeypatch.setattr(os, 'replace', interrupted_replace)
+    assert module.main([str(a) for a in args]) == 130
+    assert capsys.readouterr().err == (f'{tool}: interrupted; the outputs were complete and '
+                                       'are written\n')
+    assert [p.name for p in out.iterdir()] == [target.name], 'a temporary path was left'
+    if tool == 'process_bag':
+        assert (target / 'metadata.yaml').is_file() and not (target / 'old').exists()
+    else:
+        assert target.read_bytes() != b'the previous output' and target.stat().st_size > 100

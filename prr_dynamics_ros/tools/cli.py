@@ -8,6 +8,7 @@ import shutil
 import signal
 import sys
 import tempfile
+import threading
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable, Iterator
@@ -94,6 +95,40 @@ def report_error(prog: str, error: Exception) -> int:
     return 2 if isinstance(error, ConfigError) else 1
 
 
+#: The signals that stop a tool.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextmanager
+def signals_held() -> Iterator[None]:
+    """
+    Hold SIGINT and SIGTERM back until the block is done; then the first that came is handled.
+
+    In the main thread the handlers are replaced by one that records the
+    signal, which is raised again after the block (blocking the signal in
+    this thread alone would not do: the kernel hands it to another thread,
+    and Python runs its handler in the main thread anyway).  In another
+    thread (no handlers there) the signals are blocked in that thread.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+        try:
+            yield
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        return
+    came: list[int] = []
+    previous = {signum: signal.signal(signum, lambda signum, frame: came.append(signum))
+                for signum in STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+        if came:
+            signal.raise_signal(came[0])
+
+
 class Staged:
     """
     Files and directories written under temporary names, renamed into place at the end.
@@ -101,12 +136,16 @@ class Staged:
     A tool writes each output to the path :meth:`file` or :meth:`directory`
     returns, calls :meth:`commit` once all are complete and :meth:`discard`
     in a ``finally``: after an error or a signal nothing is left, not even a
-    half-written file, and what was there before stays.
+    half-written file, and what was there before stays.  A signal during
+    :meth:`commit` waits until it is done (:attr:`committed`: all outputs are
+    in place), then stops the tool as before.
     """
 
     def __init__(self) -> None:
         self._items: list[tuple[Path, Path]] = []
         self._cleanup: list[Path] = []
+        #: Whether :meth:`commit` has put every output in place.
+        self.committed = False
 
     def directory(self, target: Path) -> Path:
         """Return a path to write ``target`` to: inside a fresh directory beside it."""
@@ -131,14 +170,27 @@ class Staged:
         return staged
 
     def commit(self) -> None:
-        """Move every staged item to its target, replacing what is there."""
-        for staged, target in self._items:
-            if target.exists() or target.is_symlink():
-                trash = Path(tempfile.mkdtemp(prefix=f'.{target.name}.', suffix='.old',
-                                              dir=target.parent))
-                self._cleanup.append(trash)
-                os.replace(target, trash / target.name)
-            os.replace(staged, target)
+        """
+        Move every staged item to its target, replacing what is there.
+
+        SIGINT and SIGTERM are held back meanwhile (:func:`signals_held`):
+        between moving an old output aside and the new one into place, a
+        stop would leave neither (the old one is in a directory that
+        :meth:`discard` removes).
+        """
+        with signals_held():
+            for staged, target in self._items:
+                if target.exists() or target.is_symlink():
+                    trash = Path(tempfile.mkdtemp(prefix=f'.{target.name}.', suffix='.old',
+                                                  dir=target.parent))
+                    self._cleanup.append(trash)
+                    os.replace(target, trash / target.name)
+                os.replace(staged, target)
+            self.committed = True
+
+    def outcome(self, nothing: str = 'nothing written') -> str:
+        """Say what a stop left, for :func:`report_stop`: ``nothing``, or the outputs."""
+        return 'the outputs were complete and are written' if self.committed else nothing
 
     def discard(self) -> None:
         """Remove every temporary path left (all of them after a failure)."""
@@ -176,8 +228,7 @@ def stop_signals(handler: Callable[[int, Any], None] = raise_stop) -> Iterator[N
     that is ignored (``nohup``) stays ignored; the handlers before are
     restored after the block.
     """
-    previous = {signum: signal.signal(signum, handler)
-                for signum in (signal.SIGINT, signal.SIGTERM)
+    previous = {signum: signal.signal(signum, handler) for signum in STOP_SIGNALS
                 if signal.getsignal(signum) is not signal.SIG_IGN}
     try:
         yield
@@ -214,7 +265,7 @@ def write_outputs(prog: str, work: Callable[[Staged], None],
         except errors as error:
             return report_error(prog, error)
         except KeyboardInterrupt as interrupt:
-            return report_stop(prog, interrupt, 'nothing written')
+            return report_stop(prog, interrupt, staged.outcome())
         finally:
             staged.discard()
     return 0

@@ -262,7 +262,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f'{PROG}: error: {error}', file=sys.stderr)
             return 1
         except KeyboardInterrupt as interrupt:
-            return report_stop(PROG, interrupt, f'nothing written to {str(output)!r}')
+            return report_stop(PROG, interrupt,
+                               staged.outcome(f'nothing written to {str(output)!r}'))
         finally:
             staged.discard()
     print(f'{PROG}: wrote {output}')

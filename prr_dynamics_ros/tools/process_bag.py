@@ -172,7 +172,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         except KeyboardInterrupt as interrupt:
             if bar is not None:
                 bar.close()
-            return report_stop(PROG, interrupt, f'nothing written to {str(args.output)!r}')
+            return report_stop(PROG, interrupt,
+                               staged.outcome(f'nothing written to {str(args.output)!r}'))
         finally:
             if bar is not None:
                 bar.close()

@@ -635,7 +635,7 @@ def main(argv: Sequence[str] | None = None, out: TextIO | None = None) -> int:
                 out.write(text)
         except KeyboardInterrupt as interrupt:
             return report_stop('symbolic', interrupt,
-                               'nothing written' if args.output else '')
+                               staged.outcome() if args.output else '')
         finally:
             staged.discard()
     if args.format == 'json':
