@@ -36,6 +36,16 @@ T0 = 1_700_000_000_000_000_000
 RESOLUTION = 2 * math.pi / 2 ** 17
 DAMPING = np.array([2.0, 3.0, 1.5, 0.4, 0.3, 0.2])    # N·m·s/rad
 COULOMB = np.array([1.2, 2.5, 1.0, 0.5, 0.4, 0.3])    # N·m
+#: Each joint's error is judged against its own peak |τ_ext|, at least this share of the
+#: largest joint's: the push loads the wrist far less than the shoulder (wrist_1 about a
+#: sixth), so a bound on the largest joint's scale would let a sign error there pass.
+FLOOR = 0.05
+
+
+def joint_scale(tau_ext: np.ndarray) -> np.ndarray:
+    """Return each joint's scale for the error bounds: its peak |τ_ext|, with the floor."""
+    peak = np.abs(tau_ext).max(axis=0)
+    return np.maximum(peak, FLOOR * peak.max())
 
 
 def _sensors(run, seed: int = 1):
@@ -93,7 +103,8 @@ def test_live_external_torque_and_collision(model, pushed, method):
     ok = np.isfinite(tau).all(axis=1)
     assert ok.sum() >= len(q) - 4 and not any(pipeline.dropped.values())
     error = np.sqrt(np.mean((tau[ok] - run.tau_ext[ok]) ** 2, axis=0))
-    assert np.all(error <= 0.2 * peak), error / peak
+    scale = joint_scale(run.tau_ext)
+    assert np.all(error <= 0.2 * scale), error / scale
     if method == 'direct':
         return   # its causal q̈ lags the arm's recovery after the push: see bench_effort
     # watched: the joints the push loads; 5× the RMS before the push (bench_effort's rule,
@@ -154,9 +165,9 @@ def _outputs(path):
 
 
 def _check_offline(run, model, q, tau, wrench_local):
-    peak = np.abs(run.tau_ext).max()
+    scale = joint_scale(run.tau_ext)
     error = np.sqrt(np.mean((tau - run.tau_ext) ** 2, axis=0))
-    assert np.all(error <= 0.1 * peak), error / peak
+    assert np.all(error <= 0.1 * scale), error / scale
     force = np.einsum('kij,kj->ki', joint_frames(model.chain, q)[0][:, -1], wrench_local[:, :3])
     during = (run.t > PUSH[0] + 0.05) & (run.t < PUSH[1] - 0.05)
     miss = np.linalg.norm(force[during] - FORCE, axis=1) / np.linalg.norm(FORCE)
