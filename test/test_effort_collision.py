@@ -14,6 +14,7 @@ and the push must be flagged within 30 ms of its start.
 
 from __future__ import annotations
 
+import importlib
 from pathlib import Path
 import sys
 
@@ -22,9 +23,11 @@ from prr_dynamics_ros.core.effort.collision import (COLLISION_SETTLE, CollisionD
                                                     OFFLINE_COLLISION_DURATION)
 import pytest
 
+# Skipped without the simulator only (test_package fails for it: it is a test dependency);
+# an ImportError anywhere else, in the benchmark or the package, fails.
+pytest.importorskip('mujoco', reason='MuJoCo is missing: pip install -r requirements-test.txt')
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / 'benchmarks'))
-bench = pytest.importorskip('bench_effort')
-pytest.importorskip('mujoco')
+bench = importlib.import_module('bench_effort')
 
 DURATION = 3.0
 PUSH = (1.2, 1.8)     # s
