@@ -40,6 +40,12 @@
   <!-- The independent oracles of the tests (also on PyPI: pin, example-robot-data) -->
   <test_depend>pinocchio</test_depend>
   <test_depend>example-robot-data</test_depend>
+  <!-- MuJoCo, the ground truth of the estimators' tests (from pip through rosdep; on Noble
+       rosdep needs PIP_BREAK_SYSTEM_PACKAGES=1), and pandas to read the Parquet back -->
+  <test_depend>python3-mujoco-pip</test_depend>
+  <test_depend>python3-pandas</test_depend>
+  <!-- Also for the tests, without a rosdep key: pip install "dask[distributed]==2026.8.0"
+       (process_bag with a Dask scheduler) and pyarrow==26.0.1 (above; README) -->
 
   <export>
     <build_type>ament_python</build_type>

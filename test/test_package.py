@@ -1,6 +1,7 @@
 """The ROS 2 package as colcon and ros2cli see it: package.xml, type, installed layout."""
 
 import importlib.metadata
+import importlib.util
 import os
 import subprocess
 import sys
@@ -23,6 +24,30 @@ def test_package_xml_is_format_3_with_the_declared_dependencies():
     assert {'ament_flake8', 'ament_pep257', 'python3-pytest'} <= test_deps
     assert root.findtext('license')
     assert (REPO / 'LICENSE').is_file()
+
+
+#: What the tests import beyond the package's own dependencies, and how package.xml names it:
+#: a rosdep key, or (no key) the PyPI requirement that its comments and the README install.
+TEST_ONLY = {'mujoco': 'python3-mujoco-pip', 'pandas': 'python3-pandas',
+             'dask': 'dask[distributed]==', 'pyarrow': 'pyarrow=='}
+
+
+def test_the_test_dependencies_are_installed_and_declared():
+    """``colcon test`` needs them: missing, the suite fails (it does not skip them)."""
+    text = (REPO / 'package.xml').read_text()
+    root = ElementTree.fromstring(text)
+    test_deps = {e.text for e in root.findall('test_depend')}
+    readme = (REPO / 'README.md').read_text()
+    workspace = readme[readme.index('## In a ROS 2 Jazzy workspace'):]
+    workspace = workspace[:workspace.index('\n## ', 1)]
+    for module, declared in TEST_ONLY.items():
+        assert importlib.util.find_spec(module), f'{module} is missing: pip install -r ' \
+                                                 'requirements-test.txt'
+        if declared.endswith('=='):
+            assert declared in text, f'package.xml does not say to pip install {declared}'
+            assert declared in workspace, f'the README workspace does not pip install {module}'
+        else:
+            assert declared in test_deps, f'{declared} is not a test_depend of package.xml'
 
 
 def test_colcon_identifies_an_ament_python_package():
