@@ -58,6 +58,39 @@ def _copy_sources(destination: Path) -> None:
             target.write_bytes(source.read_bytes())
 
 
+#: The path variables a sourced workspace sets, cleared of other installs of the package.
+_PATH_VARIABLES = ('AMENT_PREFIX_PATH', 'PYTHONPATH', 'PATH', 'CMAKE_PREFIX_PATH',
+                   'LD_LIBRARY_PATH')
+
+
+def _without_other_installs(env: dict[str, str], prefix: Path) -> dict[str, str]:
+    """
+    Return ``env`` without the other installs of the package than ``prefix``.
+
+    Run by ``colcon test`` in a sourced workspace, the temporary workspace's
+    setup.bash chains that workspace, which holds the package too (its own
+    prefix, colcon's isolated layout): the ament index and Python would find
+    that copy wherever the built one lacks a file, so the tests would not be
+    about the build they made.
+    """
+    marker = Path('share', 'ament_index', 'resource_index', 'packages', PACKAGE)
+    others = [Path(entry) for entry in env.get('AMENT_PREFIX_PATH', '').split(os.pathsep)
+              if entry and Path(entry) != prefix and Path(entry).name == PACKAGE
+              and (Path(entry) / marker).exists()]
+    if not others:
+        return env
+
+    def kept(entry: str) -> bool:
+        path = Path(entry)
+        return not any(path == other or other in path.parents for other in others)
+
+    cleared = dict(env)
+    for name in _PATH_VARIABLES:
+        if name in cleared:
+            cleared[name] = os.pathsep.join(filter(kept, cleared[name].split(os.pathsep)))
+    return cleared
+
+
 @pytest.fixture(scope='session')
 def colcon_install(tmp_path_factory: pytest.TempPathFactory) -> ColconInstall:
     """Build the package with a real ``colcon build`` in a temporary workspace."""
@@ -72,7 +105,8 @@ def colcon_install(tmp_path_factory: pytest.TempPathFactory) -> ColconInstall:
                              cwd=workspace, env=env, check=True, capture_output=True)
     lines = sourced.stdout.decode().split('\0')
     setup_env = dict(line.split('=', 1) for line in lines if '=' in line)
-    return ColconInstall(workspace, workspace / 'install' / PACKAGE, setup_env)
+    prefix = workspace / 'install' / PACKAGE
+    return ColconInstall(workspace, prefix, _without_other_installs(setup_env, prefix))
 
 
 @pytest.fixture(scope='module')
