@@ -191,7 +191,11 @@ class Drop(enum.IntEnum):
     Why a sample was not used, live and offline (``OK``: it was).
 
     The integer codes mark samples in arrays (offline); :attr:`reason` is
-    the wording of every log line, summary and diagnostic.
+    the wording of every log line, summary and diagnostic.  Two are the live
+    node's only: ``OVERLOAD``, a message that arrived while the node was too
+    far behind to take it (its backlog of input was full: the oldest waiting
+    message is dropped), and ``INTERNAL_ERROR``, a sample whose processing
+    raised an unexpected exception (logged with its type and message).
     """
 
     OK = 0
@@ -202,6 +206,8 @@ class Drop(enum.IntEnum):
     NOT_FINITE = 5
     NON_INCREASING_STAMP = 6
     NOT_FINITE_RESULT = 7
+    OVERLOAD = 8
+    INTERNAL_ERROR = 9
 
     @property
     def reason(self) -> str:
@@ -218,6 +224,8 @@ _REASONS = {
     Drop.NOT_FINITE: 'NaN or inf value',
     Drop.NON_INCREASING_STAMP: 'stamp does not increase',
     Drop.NOT_FINITE_RESULT: 'non-finite result',
+    Drop.OVERLOAD: 'overload',
+    Drop.INTERNAL_ERROR: 'internal error',
 }
 #: Every reason a sample is dropped, in the order summaries list them.
 DROP_REASONS: tuple[Drop, ...] = tuple(d for d in Drop if d is not Drop.OK)

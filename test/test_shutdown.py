@@ -129,7 +129,9 @@ def check_bag(bag: Path, topic: str, output: str) -> None:
     assert closed and summary, output
     logged = ast.literal_eval(closed.group(1))
     published, warming = int(summary.group(1)), int(summary.group(2))
-    dropped = 0 if summary.group(3) == 'none' else sum(ast.literal_eval(summary.group(3)).values())
+    reasons = {} if summary.group(3) == 'none' else ast.literal_eval(summary.group(3))
+    # what waited in the node's backlog and was dropped (overload) was never taken nor recorded
+    dropped = sum(count for reason, count in reasons.items() if reason != 'overload')
     with Reader(bag) as reader:
         metadata = {c.topic: c.msgcount for c in reader.connections}
         stored = Counter(c.topic for c, _, _ in reader.messages())

@@ -48,8 +48,8 @@ from ..params.files import default_config_path, NODE_NAME, read_parameters
 from ..params.node import EFFORT_SETTINGS, NODE_SETTINGS, RCLPY_PARAMETERS
 from ..params.prr import ROBOT_PARAMETERS
 from ..params.values import at_least
-from . import (description, diagnostics, feedforward, parameters, rclpy_adapter, shutdown,
-               wrench_input)
+from . import (callbacks, description, diagnostics, feedforward, parameters, rclpy_adapter,
+               shutdown, wrench_input)
 from .effort_outputs import effort_stage, EffortOutputs
 
 EXECUTORS = ('events', 'single_threaded')
@@ -201,6 +201,8 @@ class InverseDynamicsNode(Node):
             self, sys.argv if arguments is None else arguments)
         values = parameter_values(self, defaults, undeclared)
         self.settings = validate_settings(values)
+        #: The joint_states messages waiting (processed at once until main() defers them).
+        self.backlog = callbacks.Backlog(self._take, self.settings['input_qos_depth'])
         self._effort_values = {name: values[name] for name in EFFORT_SETTINGS}
         self.description_source = description.check_source(values)
         self.started = False
@@ -255,8 +257,9 @@ class InverseDynamicsNode(Node):
         # Last, so that no input waits in the queue while the rest is set up.
         # Raw: the messages arrive as CDR bytes, decoded here (JointStateDecoder) and
         # recorded as they came.
-        self.subscription = self.create_subscription(
-            JointState, schema.JOINT_STATES, self._on_joint_state,
+        # Not guarded: push only appends (or calls _take, which handles its exceptions).
+        self.subscription = super().create_subscription(
+            JointState, schema.JOINT_STATES, self.backlog.push,
             QoSProfile(depth=settings['input_qos_depth']), raw=True)
         self.get_logger().info(
             f'inverse dynamics of {model.dof} joints {model.joint_names} '
@@ -270,6 +273,20 @@ class InverseDynamicsNode(Node):
                if stage else '')
             + (f'; recording to {self.recorder.path}' if self.recorder else ''))
         self.started = True
+
+    def create_subscription(self, msg_type: Any, topic: str, callback: Any, qos_profile: Any,
+                            **kwargs: Any) -> Any:
+        """Create a subscription whose callback raises no unexpected exception (guarded)."""
+        return super().create_subscription(
+            msg_type, topic, callbacks.guarded(callback, topic, self._throttled), qos_profile,
+            **kwargs)
+
+    def create_timer(self, timer_period_sec: float, callback: Any, *args: Any,
+                     **kwargs: Any) -> Any:
+        """Create a timer whose callback raises no unexpected exception (guarded)."""
+        return super().create_timer(
+            timer_period_sec, callbacks.guarded(callback, 'timer', self._throttled), *args,
+            **kwargs)
 
     def _on_description(self, text: str) -> None:
         """Build the robot of a robot_description from the topic (ConfigError if unusable)."""
@@ -458,6 +475,34 @@ class InverseDynamicsNode(Node):
         """Figures of the optional inputs for the model status (feedforward)."""
         return {**self.feedforward.diagnostics(), **self.wrench.diagnostics()}
 
+    def _take(self, data: bytes) -> None:
+        """Process one joint_states message; drop it as an internal error if that raises."""
+        if self.backlog.overflowed:
+            self._overloaded(self.backlog.take_overflowed())
+        try:
+            self._on_joint_state(data)
+        except callbacks.FATAL:
+            raise
+        except Exception as error:
+            if not self.context.ok():   # publishing while rclpy shuts down
+                raise
+            reason = schema.Drop.INTERNAL_ERROR
+            self.pipeline.dropped[reason] += 1
+            self.pipeline.restart()   # the estimators may hold half of the sample
+            self._throttled(('sample', *callbacks.where(error)),
+                            f'dropped a joint_states message ({reason.reason}: unexpected '
+                            f'{callbacks.describe(error)}); {self.pipeline.dropped[reason]} '
+                            f'dropped for this reason; the node goes on')
+
+    def _overloaded(self, count: int) -> None:
+        """Count ``count`` messages dropped because the backlog was full."""
+        reason = schema.Drop.OVERLOAD
+        self.pipeline.dropped[reason] += count
+        self._throttled(reason, f'dropped a joint_states message ({reason.reason}: the input '
+                                f'comes faster than the node processes it, '
+                                f'{self.backlog.capacity} messages wait); '
+                                f'{self.pipeline.dropped[reason]} dropped for this reason')
+
     def _on_joint_state(self, data: bytes) -> None:
         started = time.monotonic_ns()
         recorder = self.recorder
@@ -535,6 +580,10 @@ class InverseDynamicsNode(Node):
         if not self.started:
             return 'no robot_description received: nothing computed'
         summary = []
+        # Received but not processed: the node stops (dropped as overload, so that the counts
+        # add up to what arrived).
+        self.pipeline.dropped[schema.Drop.OVERLOAD] += (self.backlog.take_overflowed()
+                                                        + self.backlog.clear())
         if self.recorder is not None and not self.recorder.closed:
             self.recorder.close()
             summary.append(f'closed bag {self.recorder.path}: {self.recorder.counts}')
@@ -560,6 +609,8 @@ def main(args: Sequence[str] | None = None) -> int:
         if node is None:
             return EXIT_INVALID
         executor, executor_path = rclpy_adapter.make_executor(node, node.settings['executor'])
+        if rclpy_adapter.queues_events(executor):
+            node.backlog.defer_to(executor.create_task)
         node.get_logger().info(f'rclpy: {node.overrides_path}; {executor_path}')
         # Everything built so far lives as long as the node: keep it out of the
         # garbage collector's full passes (15 ms each, a latency spike otherwise).

@@ -133,6 +133,17 @@ def _as_rcl(value: ParameterValue) -> Any:
     return None if python == [] else python
 
 
+def queues_events(executor: Any) -> bool:
+    """
+    Whether ``executor`` queues an event per arriving message, without bound (the EventsExecutor).
+
+    rclpy's wait-set executors (subclasses of :class:`rclpy.executors.Executor`)
+    take a message only when they run its callback; the EventsExecutor, a C++
+    object that only looks like one, does not.
+    """
+    return not isinstance(executor, Executor)
+
+
 def make_executor(node: Node, name: str, public: bool = False) -> tuple[Executor, str]:
     """
     Return executor ``name`` (``events`` or ``single_threaded``) holding ``node``, and which runs.

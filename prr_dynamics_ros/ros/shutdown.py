@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import signal
 import sys
+import time
 from typing import Any, Callable, Sequence, TypeVar
 
 import rclpy
@@ -26,11 +27,15 @@ from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+from . import callbacks
+
 #: The signals that stop a node.
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 #: Longest wait [s] for work before the loop looks at the stop request again: Python runs
 #: signal handlers only between bytecodes of the main thread, not while an executor waits.
 POLL_PERIOD = 0.1
+#: s between two log lines of the same unexpected exception out of the executor.
+THROTTLE_PERIOD = 5.0
 
 NodeType = TypeVar('NodeType', bound=Node)
 
@@ -96,14 +101,25 @@ def spin(node: Node, executor: Executor, stop: StopRequest,
     Run ``node``'s callbacks on ``executor`` (holding ``node``) until ``stop`` or ``until()``.
 
     Also returns when the context is shut down from elsewhere, then also if
-    a callback failed because of that (publishing on the invalid context); an
-    error a callback raises while the context is valid propagates.
+    a callback failed because of that (publishing on the invalid context).
+    The errors that make a node useless (:data:`.callbacks.FATAL`) propagate;
+    any other exception out of a callback is logged (its type, message and
+    place; the same one at most every :data:`THROTTLE_PERIOD` s) and the
+    node goes on.
     """
-    try:
-        while not stop.requested and not until() and node.context.ok():
+    logged: dict[tuple[str, str, int], float] = {}
+    while not stop.requested and not until() and node.context.ok():
+        try:
             executor.spin_once(timeout_sec=POLL_PERIOD)
-    except ExternalShutdownException:
-        pass
-    except Exception:
-        if node.context.ok():
+        except ExternalShutdownException:
+            return
+        except callbacks.FATAL:
             raise
+        except Exception as error:
+            if not node.context.ok():
+                return
+            key, now = callbacks.where(error), time.monotonic()
+            if now - logged.get(key, -THROTTLE_PERIOD) >= THROTTLE_PERIOD:
+                logged[key] = now
+                node.get_logger().error(f'unexpected {callbacks.describe(error)} in a '
+                                        f'callback; the node goes on')
