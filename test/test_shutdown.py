@@ -259,3 +259,24 @@ def generate_launch_description():
     run.process.signal_group(signal.SIGINT)
     output = run.check()
     assert 'process has finished cleanly' in output, output
+
+
+def test_a_bag_that_cannot_be_closed_ends_the_node_with_one_fatal_line(
+        colcon_install, context, feeders, processes, tmp_path):
+    """
+    The recording's directory removed while the node runs: closing the bag fails at SIGINT.
+
+    The node still shuts its executor, itself and rclpy down (they came after
+    the bag's close and were skipped when it raised), says why in one FATAL
+    line, without a traceback, and exits 1.
+    """
+    run = Run.start(colcon_install, tmp_path, 'unclosable', feeders['1khz'], processes)
+    run.wait_flowing(context)
+    shutil.rmtree(run.bag)
+    run.process.signal_group(signal.SIGINT)
+    code = run.process.wait(timeout=30)
+    output = run.process.output()
+    assert code == 1, output
+    assert 'Traceback' not in output, output
+    fatal = [line for line in output.splitlines() if 'FATAL' in line]
+    assert len(fatal) == 1 and f'cannot write bag {run.bag}' in fatal[0], output

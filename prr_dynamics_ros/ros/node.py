@@ -600,7 +600,9 @@ def main(args: Sequence[str] | None = None) -> int:
     Run the node until SIGINT or SIGTERM (exit 0); exit 2 with one FATAL line on a bad parameter.
 
     On the signal the callback in progress completes, then the bag is closed,
-    the node destroyed and rclpy shut down (:mod:`.shutdown`).
+    the node destroyed and rclpy shut down (:mod:`.shutdown`).  An error that
+    stops the node (:data:`.callbacks.FATAL`), or a bag that cannot be
+    closed, is one FATAL line and exit 1, after the same shutdown.
     """
     with shutdown.StopRequest() as stop:
         node = shutdown.start_node('inverse_dynamics_node', NODE_NAME, args,
@@ -616,15 +618,24 @@ def main(args: Sequence[str] | None = None) -> int:
         # garbage collector's full passes (15 ms each, a latency spike otherwise).
         gc.collect()
         gc.freeze()
+        logger = rclpy.logging.get_logger(NODE_NAME)
+        code = 0
         try:
             shutdown.spin(node, executor, stop)
+        except callbacks.FATAL as error:   # the errors the callbacks do not survive
+            logger.fatal(f'stopped: {callbacks.describe(error)}')
+            code = 1
         finally:
-            summary = node.close()
-            executor.shutdown()
-            node.destroy_node()
-            rclpy.logging.get_logger(NODE_NAME).info(summary)
-            rclpy.try_shutdown()
-        return 0
+            try:
+                logger.info(node.close())
+            except RecordingError as error:
+                logger.fatal(str(error))
+                code = 1
+            finally:   # whatever closing raised
+                executor.shutdown()
+                node.destroy_node()
+                rclpy.try_shutdown()
+        return code
 
 
 if __name__ == '__main__':
