@@ -8,7 +8,9 @@ The nodes' two uses of rclpy beyond its public API, each probed, each with a pub
   :func:`rclpy.parameter.get_parameter_value` and
   :func:`rclpy.parameter.parameter_dict_from_yaml_file`.
 - **The events executor**, ``rclpy.experimental.EventsExecutor`` (experimental,
-  outside rclpy's API guarantees).  Fallback: ``SingleThreadedExecutor``.
+  outside rclpy's API guarantees; the node uses its ``create_task`` and tells it
+  from the wait-set executors with :func:`queues_events`).  Fallback:
+  ``SingleThreadedExecutor``.
 
 The probes run at import (the names exist) and at first use (the overrides
 are a dict of Parameters keyed by their names; the events executor can be
