@@ -17,15 +17,17 @@ memory and without a bound, and takes the message when its event comes up:
 when messages arrive faster than the node processes them, its queue (and the
 process's memory) grows for as long as that lasts, and every other callback
 (the diagnostics, parameter changes) waits behind it.  With such an
-executor, the joint_states callback only puts the message in a
-:class:`Backlog` of at most ``capacity`` messages (the node's
+executor, a message that comes while the node is behind (within
+:data:`BEHIND` of the end of the previous one, or while others wait) only
+goes into a :class:`Backlog` of at most ``capacity`` messages (the node's
 ``input_qos_depth``; when it is full the oldest waiting message is dropped,
 counted as ``overload``), and the messages are processed by executor tasks
 of at most :data:`BATCH` messages each.  Each task is queued behind the
 events that arrived while the previous one ran, and those events cost only
 an append each: the executor's queue holds at most the events of one task's
 duration, whatever the input rate the executor can take in, and the node
-spends its time on the newest messages.  A wait-set executor
+spends its time on the newest messages.  A message that finds the node idle
+is processed at once, in its callback, as before.  A wait-set executor
 (SingleThreadedExecutor) takes a message only when it runs its callback
 (what waits is bounded by the subscription's history, keep last
 ``input_qos_depth``): there messages are processed in their callback, at
@@ -36,6 +38,7 @@ from __future__ import annotations
 
 import collections
 import functools
+import time
 import traceback
 from typing import Any, Callable
 
@@ -45,6 +48,10 @@ from ..io.bag_writer import RecordingError
 FATAL: tuple[type[BaseException], ...] = (MemoryError, RecordingError)
 #: Messages processed per executor task while a backlog waits.
 BATCH = 16
+#: A message that comes sooner than this after the node finished the previous one [ns] was
+#: queued by the executor while the node worked: the node is behind.  Idle between messages
+#: at up to a few kHz, it is not.
+BEHIND = 100_000
 
 
 def where(error: BaseException) -> tuple[str, str, int]:
@@ -87,10 +94,11 @@ class Backlog:
     The joint_states messages waiting for the pipeline: at most ``capacity``, the oldest dropped.
 
     ``process(data)`` handles one raw message.  Until :meth:`defer_to` is
-    called, :meth:`push` processes at once.  The messages dropped because the
-    backlog was full are counted in :attr:`overflowed` (:meth:`take_overflowed`
-    hands the count over): :meth:`push` costs an append, a comparison and an
-    increment, whatever the rate.
+    called, :meth:`push` processes at once; after, when the node is idle
+    (nothing waits, and the previous message was done :data:`BEHIND` ago).
+    The messages dropped because the backlog was full are counted in
+    :attr:`overflowed` (:meth:`take_overflowed` hands the count over): behind,
+    :meth:`push` costs an append, a comparison and an increment.
     """
 
     def __init__(self, process: Callable[[bytes], None], capacity: int) -> None:
@@ -99,6 +107,7 @@ class Backlog:
         self._waiting: collections.deque[bytes] = collections.deque(maxlen=capacity)
         self._schedule: Callable[[Callable[[], None]], Any] | None = None
         self._scheduled = False
+        self._idle_since = 0   # monotonic ns when the last message was done
         #: Messages dropped because the backlog was full, not yet handed over.
         self.overflowed = 0
 
@@ -115,13 +124,17 @@ class Backlog:
         if self._schedule is None:
             self._process(data)
             return
+        if not self._scheduled:
+            if time.monotonic_ns() - self._idle_since >= BEHIND:   # idle: at once
+                self._process(data)
+                self._idle_since = time.monotonic_ns()
+                return
+            self._scheduled = True
+            self._schedule(self._drain)
         waiting = self._waiting
         if len(waiting) == self.capacity:
             self.overflowed += 1    # the append drops the oldest
         waiting.append(data)
-        if not self._scheduled:
-            self._scheduled = True
-            self._schedule(self._drain)
 
     def _drain(self) -> None:
         """Process up to :data:`BATCH` waiting messages; queue another task if more wait."""
@@ -134,6 +147,7 @@ class Backlog:
                 self._schedule(self._drain)
             else:
                 self._scheduled = False
+                self._idle_since = time.monotonic_ns()
 
     def take_overflowed(self) -> int:
         """Return the messages dropped since the last call."""
