@@ -30,7 +30,7 @@ STEP_NS = 1_000_000
 
 
 def messages() -> tuple[list[bytearray], list[bytearray]]:
-    """Serialized good messages and the two bad ones (stamps to patch at bytes 4-11)."""
+    """Return the serialized good messages and two bad ones (stamps at bytes 4-11)."""
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
 
