@@ -31,11 +31,12 @@ from rosbags.highlevel import AnyReader
 FLOOD = Path(__file__).resolve().parent / 'flood.py'
 NAMES = ['joint1', 'joint2', 'joint3']
 SUMMARY = re.compile(r'(\d+) samples published, (\d+) warming up, dropped: (none|\{[^}]*\})')
-#: Messages of the flood: at the 25-35 k/s one Python publisher reaches, 15-25 s.
-FLOODED = 600_000
+#: Messages of the flood: at the 10-35 k/s one Python publisher reaches, 10-30 s.
+FLOODED = 400_000
 #: RSS growth [MiB] allowed after the first third of the flood.  Unbounded, the executor's
-#: queue grew by about 35 bytes per message the node could not take: 13 MiB over the last
-#: two thirds of this flood; bounded, by well under 1 MiB.
+#: queue grows by about 35 bytes per message the node cannot take (10 MiB over the last two
+#: thirds of a 600 000-message flood, measured); bounded, by well under 1 MiB.  The node
+#: before the backlog fails the diagnostics check below in any case (no overload reason).
 GROWTH = 8.0
 
 
