@@ -8,7 +8,9 @@ The nodes' two uses of rclpy beyond its public API, each probed, each with a pub
   :func:`rclpy.parameter.get_parameter_value` and
   :func:`rclpy.parameter.parameter_dict_from_yaml_file`.
 - **The events executor**, ``rclpy.experimental.EventsExecutor`` (experimental,
-  outside rclpy's API guarantees).  Fallback: ``SingleThreadedExecutor``.
+  outside rclpy's API guarantees; the node uses its ``create_task`` and tells it
+  from the wait-set executors with :func:`queues_events`).  Fallback:
+  ``SingleThreadedExecutor``.
 
 The probes run at import (the names exist) and at first use (the overrides
 are a dict of Parameters keyed by their names; the events executor can be
@@ -131,6 +133,17 @@ def _as_rcl(value: ParameterValue) -> Any:
     """Return the value as Python, an empty list as None (rcl gives it no type)."""
     python = parameter_value_to_python(value)
     return None if python == [] else python
+
+
+def queues_events(executor: Any) -> bool:
+    """
+    Whether ``executor`` queues an event per arriving message, without bound (the EventsExecutor).
+
+    rclpy's wait-set executors (subclasses of :class:`rclpy.executors.Executor`)
+    take a message only when they run its callback; the EventsExecutor, a C++
+    object that only looks like one, does not.
+    """
+    return not isinstance(executor, Executor)
 
 
 def make_executor(node: Node, name: str, public: bool = False) -> tuple[Executor, str]:

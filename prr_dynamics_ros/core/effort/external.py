@@ -149,17 +149,24 @@ class ExternalTorqueStage:
             self.colliding, self.over = False, []
 
     def update(self, stamp_ns: int, qd: Sequence[float], terms: dict[str, Sequence[float]],
-               mass_matrix: Sequence[float], effort: Sequence[float]) -> list[float]:
+               mass_matrix: Sequence[float], effort: Sequence[float],
+               known: Sequence[float] | None = None) -> list[float]:
         """
         Return τ_ext (n floats) at one sample and update :attr:`colliding`.
 
         ``stamp_ns`` [ns], increasing; ``qd`` the q̇ used; ``terms`` the
         sample's dynamics by term name; ``mass_matrix`` B(q) row-major;
-        ``effort`` the measured effort, all in model joint order.
+        ``effort`` the measured effort, all in model joint order.  ``known``:
+        the joint effort −Jᵀw of a known wrench w on the robot, already in
+        ``terms['torque']`` (τ_model = τ_rnea − Jᵀw), or ``None``: τ_ext is
+        then what the environment applies beyond w.
         """
         gravity = terms['gravity']
         measured = (effort if self.kind == 'total'
                     else [e + g for e, g in zip(effort, gravity)])
+        if known is not None and self._observer is not None:
+            # the observer's model has no τ term: the wrench's Jᵀw joins the measured input
+            measured = [m - k for m, k in zip(measured, known)]
         if self._observer is None:
             tau = [t - m for t, m in zip(terms['torque'], measured)]
         else:
@@ -186,8 +193,9 @@ class ExternalTorqueStream:
     Settings as :class:`ExternalTorqueStage`.  ``direct`` uses the offline
     estimator's q̈ (through the dynamics given); ``observer`` runs
     :func:`momentum_observer` over each gap-free stretch of samples with
-    effort, carried across chunks: it restarts after a gap of more than
-    ``max_gap`` s or a sample without effort.
+    effort, carried across chunks: it restarts (r = 0 at the first sample,
+    as the live stage after its reset) after a gap of more than ``max_gap``
+    s or a sample without effort, inside a chunk or between two.
     """
 
     def __init__(self, model: Any, kind: str = 'total', method: str = DEFAULT_METHOD,
@@ -242,7 +250,9 @@ class ExternalTorqueStream:
         last = self._last if rows[0] == 0 else None
         if last is not None and stamps[0] - last[0][0] > self.max_gap_ns:
             last = None
-        for begin, end in zip(edges[:-1], edges[1:]):
+        for stretch, (begin, end) in enumerate(zip(edges[:-1], edges[1:])):
+            if stretch:
+                last = None   # after a gap or samples without effort: it restarts from zero
             part = [c[begin:end] for c in columns]
             initial = None
             if last is not None:
