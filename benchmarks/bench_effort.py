@@ -157,7 +157,7 @@ def online(model, sensors, effort, method, thresholds=()):
         if result.__class__ is LiveSample:
             tau[k] = result.external
             flags[k] = stage.colliding
-            w = np.array(stage.wrench(result.q, result.external))
+            w = np.array(stage.wrench)
             force[k] = joint_frames(model.chain, np.array(result.q))[0][0, -1] @ w[:3]
     cost = (time.process_time() - began) / count * 1e6
     return tau, flags, force, cost

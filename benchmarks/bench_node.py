@@ -288,8 +288,9 @@ def processing(samples: int) -> None:
     decoder, ``LivePipeline`` (the node's default settings: the Kalman filter)
     and encoder, for the PRR and a 7-joint URDF arm (the Panda), with the
     compiled kernels and with the numpy kernels, without efforts and with them
-    (the external-torque stage of the node's default settings).  Positions
-    follow sines at 1 kHz, velocities given.
+    (the external-torque stage of the node's default settings, with collision
+    thresholds: τ_ext by the momentum observer, the tip wrench and the collision
+    detector).  Positions follow sines at 1 kHz, velocities given.
     """
     import statistics
 
@@ -314,7 +315,8 @@ def processing(samples: int) -> None:
             model = load()
             pipeline = LivePipeline(
                 model, NODE_SETTINGS['max_gap'], NODE_SETTINGS['acceleration_cutoff'],
-                external=effort_stage(NODE_SETTINGS, model) if efforts else None,
+                external=effort_stage(dict(NODE_SETTINGS, collision_thresholds=[50.0] * model.dof),
+                                      model) if efforts else None,
                 **estimator_options(NODE_SETTINGS))
             encoder = OutputEncoder(model.joint_names, schema.published_terms(model))
             decoder = JointStateDecoder()
@@ -341,7 +343,9 @@ def processing(samples: int) -> None:
                 times.append(time.perf_counter() - start)
             kind = 'compiled' if model.compiled else 'numpy kernels'
             print(f'{name}, {kind}, {pipeline.estimator}'
-                  f'{", efforts in (external torque)" if efforts else ""}: per-sample '
+                  f'{", efforts in (τ_ext, tip wrench, collision detector)" if efforts else ""}'
+                  f'{"" if not efforts or pipeline.external.compiled else " (Python forms)"}: '
+                  f'per-sample '
                   f'processing (decode, estimate, dynamics, encode; {pipeline.processed} of '
                   f'{samples} samples) median {statistics.median(times) * 1e6:.1f} µs, p99 '
                   f'{np.percentile(times, 99) * 1e6:.1f} µs  (target p99 <= 50 µs for the '

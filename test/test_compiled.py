@@ -557,3 +557,35 @@ def test_compiled_effort_step_equals_the_python_forms(monkeypatch, observer):
         np.testing.assert_allclose(got[n:], contact_wrench(jacobian, got[:n], 1e-3),
                                    rtol=1e-9, atol=1e-9)
         t = t_next
+
+
+@pytest.mark.parametrize('method', ['observer', 'direct'])
+def test_the_live_effort_stage_is_the_same_compiled(monkeypatch, method):
+    # The node's effort stage with its compiled step and with the Python forms: the same
+    # τ_ext to the bit, the same collision flags, the wrench to rounding; across a restart.
+    from prr_dynamics_ros.core.effort.external import ExternalTorqueStage
+
+    model = panda()
+    n = model.dof
+    stages = {}
+    for setting in ('1', '0'):
+        monkeypatch.setenv(compiled.COMPILE_ENV, setting)
+        stages[setting] = ExternalTorqueStage(model, 'total', method, 50.0, [2.0] * n)
+    assert stages['1'].compiled and not stages['0'].compiled
+    rng = np.random.default_rng(23)
+    stamp = 10**9
+    for k in range(300):
+        if k == 150:
+            for stage in stages.values():
+                stage.reset()
+        stamp += int(rng.integers(800_000, 1_200_000))
+        q, qd, qdd = rng.uniform(-2, 2, (3, n))
+        values = model.dynamics_values(q, qd, qdd)
+        terms = {name: values[i * n:(i + 1) * n] for i, name in enumerate(FIELDS[:5])}
+        mass = values[5 * n:]
+        effort = [v + rng.normal(0, 3.0) for v in terms['torque']]
+        fast = stages['1'].update(stamp, q.tolist(), qd.tolist(), terms, mass, effort)
+        slow = stages['0'].update(stamp, q.tolist(), qd.tolist(), terms, mass, effort)
+        assert fast == slow
+        assert stages['1'].colliding == stages['0'].colliding
+        np.testing.assert_allclose(stages['1'].wrench, stages['0'].wrench, rtol=1e-9, atol=1e-9)

@@ -256,7 +256,7 @@ class LivePipeline:
             terms['torque'] = [t + e for t, e in zip(terms['torque'], known)]
         tau_ext = None
         if tau_measured is not None:
-            tau_ext = external.update(stamp_ns, qd, terms, mass, tau_measured, known)
+            tau_ext = external.update(stamp_ns, q, qd, terms, mass, tau_measured, known)
         elif external is not None:
             external.reset()
         return LiveSample(q, qd, qdd, terms, mass, tau_ext, known)

@@ -221,6 +221,10 @@ class RobotModel:
         """Return one sample's C(q, q̇) row-major as floats (n·n; :meth:`coriolis_matrix`)."""
         return self._evaluation('coriolis').values([*q, *qd])
 
+    def tip_jacobian_values(self, q: Sequence[float]) -> list[float]:
+        """Return one sample's tip Jacobian in the tip link's frame, row-major floats (6·n)."""
+        return self._evaluation('tip_jacobian').values(q)
+
     def jacobian(self, q, frame: str = 'world', link: int | None = None,
                  point=(0.0, 0.0, 0.0)):
         """
@@ -234,8 +238,7 @@ class RobotModel:
         """
         if (frame == 'local' and link in (None, self.dof) and np.shape(q) == (self.dof,)
                 and not np.any(point)):  # one sample at the tip: the traced kernel
-            values = self._evaluation('tip_jacobian').values(
-                np.asarray(q, dtype=float).tolist())
+            values = self.tip_jacobian_values(np.asarray(q, dtype=float).tolist())
             return np.array(values).reshape(6, self.dof)
         jacobian = geometric_jacobian(self.chain, q, link, point)
         if frame == 'world':

@@ -108,7 +108,7 @@ class EffortOutputs:
                    self.encoder.encode_external(sec, nanosec, frame_id, sample.q, sample.qd,
                                                 tau), received)
         self._send(schema.EXTERNAL_WRENCH,
-                   self.wrenches.encode(sec, nanosec, self.stage.wrench(sample.q, tau)),
+                   self.wrenches.encode(sec, nanosec, self.stage.wrench),
                    received)
         self.published += 1
         stage = self.stage

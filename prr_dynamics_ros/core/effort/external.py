@@ -44,6 +44,7 @@ from typing import Any, Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ..codegen import compiled
 from ..estimation.settings import MAX_GAP
 from .collision import collision_thresholds, CollisionDetector
 from .observer import momentum_observer, MomentumObserver, OBSERVER_GAIN
@@ -117,7 +118,9 @@ class ExternalTorqueStage:
     collision detection), with ``collision`` the other keywords of
     :class:`CollisionDetector` (``filter``, ``duration``, ``hold`` [s]);
     ``damping``: λ of :func:`contact_wrench`.  Raises ValueError for a bad
-    setting.  Python floats, except the wrench (numpy).
+    setting.  The observer's update and the wrench run in one compiled call
+    where a C compiler is installed (:func:`..codegen.compiled.effort_step`,
+    the observer's results to the bit), else as Python floats and numpy.
     """
 
     def __init__(self, model: Any, kind: str = 'total', method: str = DEFAULT_METHOD,
@@ -127,9 +130,11 @@ class ExternalTorqueStage:
         self.model = model
         self.kind = kind
         self.method = method
+        self.gain = gain
         self.damping = damping
         self.thresholds = collision_thresholds(thresholds, model.dof)
         self._observer = MomentumObserver(model.dof, gain) if method == 'observer' else None
+        self._step = compiled.effort_step(model.dof)
         #: The collision detector (``None``: no thresholds).
         #: (The live pipeline resets the stage at its gaps: no gap check of its own.)
         self.detector = (CollisionDetector(self.thresholds, model.dof,
@@ -138,28 +143,37 @@ class ExternalTorqueStage:
         #: The collision flag at the last sample, and the joints over their threshold there.
         self.colliding = False
         self.over: list[int] = []
+        #: The tip wrench [f; μ] (N, N·m, in the tip link frame) of the last sample's τ_ext.
+        self.wrench: list[float] = []
         self._t0: int | None = None
+        self._t: float | None = None
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the observer and the wrench run compiled (else as Python and numpy)."""
+        return self._step is not None
 
     def reset(self) -> None:
         """Forget the observer's history (after a gap, or a sample without effort)."""
         if self._observer is not None:
             self._observer.reset()
+        self._t = None
         if self.detector is not None:
             self.detector.reset()
             self.colliding, self.over = False, []
 
-    def update(self, stamp_ns: int, qd: Sequence[float], terms: dict[str, Sequence[float]],
-               mass_matrix: Sequence[float], effort: Sequence[float],
-               known: Sequence[float] | None = None) -> list[float]:
+    def update(self, stamp_ns: int, q: Sequence[float], qd: Sequence[float],
+               terms: dict[str, Sequence[float]], mass_matrix: Sequence[float],
+               effort: Sequence[float], known: Sequence[float] | None = None) -> list[float]:
         """
-        Return τ_ext (n floats) at one sample and update :attr:`colliding`.
+        Return τ_ext (n floats) at one sample; update :attr:`wrench` and :attr:`colliding`.
 
-        ``stamp_ns`` [ns], increasing; ``qd`` the q̇ used; ``terms`` the
-        sample's dynamics by term name; ``mass_matrix`` B(q) row-major;
-        ``effort`` the measured effort, all in model joint order.  ``known``:
-        the joint effort −Jᵀw of a known wrench w on the robot, already in
-        ``terms['torque']`` (τ_model = τ_rnea − Jᵀw), or ``None``: τ_ext is
-        then what the environment applies beyond w.
+        ``stamp_ns`` [ns], increasing; ``q``, ``qd`` the positions and the q̇
+        used; ``terms`` the sample's dynamics by term name; ``mass_matrix``
+        B(q) row-major; ``effort`` the measured effort, all in model joint
+        order.  ``known``: the joint effort −Jᵀw of a known wrench w on the
+        robot, already in ``terms['torque']`` (τ_model = τ_rnea − Jᵀw), or
+        ``None``: τ_ext is then what the environment applies beyond w.
         """
         gravity = terms['gravity']
         measured = (effort if self.kind == 'total'
@@ -167,23 +181,33 @@ class ExternalTorqueStage:
         if known is not None and self._observer is not None:
             # the observer's model has no τ term: the wrench's Jᵀw joins the measured input
             measured = [m - k for m, k in zip(measured, known)]
-        if self._observer is None:
-            tau = [t - m for t, m in zip(terms['torque'], measured)]
+        if self._t0 is None:
+            self._t0 = stamp_ns
+        t = (stamp_ns - self._t0) * 1e-9
+        step = self._step
+        if step is not None:
+            step.inputs[:] = [*mass_matrix, *qd, *measured, *terms['coriolis'], *gravity,
+                              *terms['friction'], *terms['torque'],
+                              *self.model.tip_jacobian_values(q)]
+            first = self._t is None
+            out = step(0.0 if first else t - self._t, first, self._observer is not None,
+                       self.gain, self.damping)
+            n = self.model.dof
+            tau, self.wrench = out[:n], out[n:]
         else:
-            if self._t0 is None:
-                self._t0 = stamp_ns
-            tau = self._observer.update((stamp_ns - self._t0) * 1e-9, mass_matrix, qd,
-                                        measured, terms['coriolis'], gravity, terms['friction'])
+            if self._observer is None:
+                tau = [a - m for a, m in zip(terms['torque'], measured)]
+            else:
+                tau = self._observer.update(t, mass_matrix, qd, measured, terms['coriolis'],
+                                            gravity, terms['friction'])
+            self.wrench = contact_wrench(self.model.jacobian(q, frame='local'), tau,
+                                         self.damping).tolist()
+        self._t = t
         detector = self.detector
         if detector is not None:
             self.colliding = detector.update(stamp_ns, tau)
             self.over = detector.over
         return tau
-
-    def wrench(self, q: Sequence[float], tau_ext: Sequence[float]) -> list[float]:
-        """Return [f; μ] (N, N·m) at the tip link origin, in the tip link frame."""
-        return contact_wrench(self.model.jacobian(q, frame='local'), tau_ext,
-                              self.damping).tolist()
 
 
 class ExternalTorqueStream:
