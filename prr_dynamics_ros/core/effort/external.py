@@ -150,7 +150,7 @@ class ExternalTorqueStage:
 
     @property
     def compiled(self) -> bool:
-        """Whether the observer and the wrench run compiled (else as Python and numpy)."""
+        """Tell whether the observer and the wrench run as compiled C, not as Python and numpy."""
         return self._step is not None
 
     def reset(self) -> None:
