@@ -112,6 +112,25 @@ def test_ur5_chain_limits_and_merged_frames():
     np.testing.assert_array_equal([j.upper for j in found.chain.joints],
                                   pmodel.upperPositionLimit)
     assert 'shoulder_pan_joint: revolute, axis [0 0 1], mass 3.7 kg' in describe(found.chain)
+    np.testing.assert_array_equal([j.velocity for j in found.chain.joints],
+                                  pmodel.velocityLimit)
+
+
+def test_velocity_limits_of_every_moving_joint_kind():
+    # <limit velocity> is read for revolute, prismatic and continuous joints alike; a joint
+    # without it has no velocity limit.
+    text = robot(link('base'), link('l1', inertial()), link('l2', inertial()),
+                 link('l3', inertial()), link('l4', inertial()),
+                 joint('j1', 'base', 'l1', extra='<limit lower="-1" upper="1" velocity="2.5"/>'),
+                 joint('j2', 'l1', 'l2', kind='prismatic',
+                       extra='<limit lower="0" upper="0.3" effort="5" velocity="0.25"/>'),
+                 joint('j3', 'l2', 'l3', kind='continuous',
+                       extra='<limit effort="5" velocity="4"/>'),
+                 joint('j4', 'l3', 'l4'))
+    joints = urdf_chain(text).chain.joints
+    assert [j.velocity for j in joints] == [2.5, 0.25, 4.0, math.inf]
+    assert (joints[2].lower, joints[2].upper) == (-math.inf, math.inf)
+    assert 'limits [-1, 1] rad, velocity 2.5 rad/s' in describe(urdf_chain(text).chain)
 
 
 def test_ur5_sub_chain_between_root_and_tip():
@@ -289,6 +308,11 @@ BAD = {
     'bad gravity': (robot(*ARM), {'gravity': [0, 0]}, 'gravity must be 3 finite numbers'),
     'missing file': ('/nonexistent/robot.urdf', {},
                      "cannot read URDF file '/nonexistent/robot.urdf'"),
+    'negative velocity limit': (robot(link('base'), link('l1', inertial()),
+                                      joint('j1', 'base', 'l1',
+                                            extra='<limit lower="-1" upper="1" '
+                                                  'velocity="-2"/>')),
+                                {}, "joint 'j1' <limit>: velocity must be >= 0, got -2"),
     'negative damping': (robot(link('base'), link('l1', inertial()),
                                joint('j1', 'base', 'l1', extra='<dynamics damping="-1"/>')),
                          {}, "joint 'j1' <dynamics>: damping and friction must be >= 0"),

@@ -67,7 +67,8 @@ class Joint:
     ``<dynamics>``; ``offset`` a constant force or torque (N or N·m) added to
     the friction term (a torque sensor's or a motor's offset, which URDF does
     not have); the friction term is damping·q̇ + friction·sign(q̇) + offset.
-    ``lower`` and ``upper`` are the position limits, reported and not enforced.
+    ``lower`` and ``upper`` are the position limits (m or rad) and ``velocity``
+    the speed limit (m/s or rad/s), reported and not enforced.
     """
 
     name: str
@@ -81,6 +82,7 @@ class Joint:
     offset: float = 0.0
     lower: float = -np.inf
     upper: float = np.inf
+    velocity: float = np.inf
 
     def __post_init__(self) -> None:
         if self.type not in ('revolute', 'prismatic'):

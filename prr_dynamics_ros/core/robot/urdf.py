@@ -31,8 +31,10 @@ order from the root (:func:`prr_dynamics_ros.load_urdf` makes a
 * URDF has no gravity: it is an argument, in the root link's frame (m/s²),
   by default [0, 0, −9.81].  The PRR of ``urdf/prr.urdf`` needs
   [−9.81, 0, 0] (see ``config/prr.yaml``).
-* ``<limit lower upper>`` and ``<dynamics damping friction>`` become the
-  chain joint's limits (reported, not enforced) and friction coefficients.
+* ``<limit lower upper velocity>`` and ``<dynamics damping friction>`` become
+  the chain joint's limits (reported, not enforced; a continuous joint has
+  a velocity limit only, and a joint without ``velocity`` none) and its
+  friction coefficients.
 
 Every problem raises :class:`~prr_dynamics_ros.core.errors.UrdfError` (a ConfigError)
 with a message naming the element at fault.  The XML is parsed with
@@ -93,6 +95,7 @@ class _UrdfJoint:
     axis: np.ndarray
     lower: float
     upper: float
+    velocity: float
     damping: float
     friction: float
 
@@ -157,7 +160,8 @@ def describe(chain: SerialChain) -> str:
         unit = 'm' if joint.type == 'prismatic' else 'rad'
         axis = ' '.join(f'{a:g}' for a in joint.axis)
         lines.append(f'{joint.name}: {joint.type}, axis [{axis}], mass {joint.link.mass:g} kg, '
-                     f'limits [{joint.lower:g}, {joint.upper:g}] {unit}')
+                     f'limits [{joint.lower:g}, {joint.upper:g}] {unit}, velocity '
+                     f'{joint.velocity:g} {unit}/s')
     return '\n'.join(lines)
 
 
@@ -300,13 +304,17 @@ def _joint(element: ET.Element, name: str, links: dict, fixed: set[str]) -> _Urd
                     f'{where} <axis xyz>', (1.0, 0.0, 0.0))
     if kind in MOVING_TYPES and not np.any(axis):
         raise UrdfError(f'{where}: <axis xyz> must be a non-zero vector')
-    lower, upper = -math.inf, math.inf
+    lower, upper, velocity = -math.inf, math.inf, math.inf
     limit = element.find('limit')
     if limit is not None and kind in ('revolute', 'prismatic'):
         lower = _number(limit, 'lower', f'{where} <limit>', 0.0)
         upper = _number(limit, 'upper', f'{where} <limit>', 0.0)
         if lower > upper:
             raise UrdfError(f'{where} <limit>: lower {lower:g} is above upper {upper:g}')
+    if limit is not None and kind in MOVING_TYPES:
+        velocity = _number(limit, 'velocity', f'{where} <limit>', math.inf)
+        if velocity < 0.0:
+            raise UrdfError(f'{where} <limit>: velocity must be >= 0, got {velocity:g}')
     dynamics = element.find('dynamics')
     damping = friction = 0.0
     if dynamics is not None:
@@ -319,7 +327,7 @@ def _joint(element: ET.Element, name: str, links: dict, fixed: set[str]) -> _Urd
         kind = 'fixed'
     origin = _origin(element.find('origin'), where)
     return _UrdfJoint(name, kind, ends['parent'], ends['child'], origin, axis, lower, upper,
-                      damping, friction)
+                      velocity, damping, friction)
 
 
 def _elements(robot: ET.Element, fixed: set[str]) -> tuple[dict, dict]:
@@ -440,7 +448,7 @@ def _build(robot_name: str, links: dict[str, _Inertial], by_child: dict[str, _Ur
             name=joint.name, type='revolute' if joint.type == 'continuous' else joint.type,
             axis=joint.axis, link=combine_inertials([(links[m], pose[m]) for m in members]),
             origin=pose[joint.parent] @ joint.origin, lower=joint.lower, upper=joint.upper,
-            damping=joint.damping, friction=joint.friction))
+            velocity=joint.velocity, damping=joint.damping, friction=joint.friction))
     return UrdfChain(SerialChain(joints, gravity), robot_name, root_link, tip_link,
                      tuple(tuple(members) for members in body_links), tuple(dropped),
                      {name: (body_of[name], pose[name]) for name in body_of})
