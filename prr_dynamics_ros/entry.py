@@ -87,3 +87,5 @@ identify_friction = _entry('prr_dynamics_ros.tools.identify_friction', 'identify
 identify_dynamics = _entry('prr_dynamics_ros.tools.identify_dynamics', 'identify_dynamics')
 dynamics_table = _entry('prr_dynamics_ros.tools.dynamics_table', 'dynamics_table')
 symbolic = _entry('prr_dynamics_ros.tools.symbolic', 'symbolic')
+excitation_trajectory = _entry('prr_dynamics_ros.tools.excitation_trajectory',
+                               'excitation_trajectory')

@@ -16,8 +16,9 @@ import os
 import signal
 import sys
 
-from prr_dynamics_ros.tools import (compare_effort, fleet, identify_dynamics, identify_friction,
-                                    plot_dynamics, process_bag, symbolic)
+from prr_dynamics_ros.tools import (compare_effort, excitation_trajectory, fleet,
+                                    identify_dynamics, identify_friction, plot_dynamics,
+                                    process_bag, symbolic)
 
 SIGNAL = getattr(signal, 'SIG' + os.environ.get('STOP_SIGNAL', 'INT'))
 LIBRARY = f'import os, time\nos.kill(os.getpid(), {int(SIGNAL)})\ntime.sleep(30)\n'
@@ -40,6 +41,7 @@ TOOLS = {
     'identify_friction': (identify_friction, [(identify_friction, 'identify')]),
     'identify_dynamics': (identify_dynamics, [(identify_dynamics, 'load_effort')]),
     'symbolic': (symbolic, [(symbolic, 'derive')]),
+    'excitation_trajectory': (excitation_trajectory, [(excitation_trajectory, 'plan')]),
 }
 
 if __name__ == '__main__':

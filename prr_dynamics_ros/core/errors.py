@@ -27,3 +27,7 @@ class CompileError(RuntimeError):
 
 class UntrustedCacheError(RuntimeError):
     """The kernel cache, or a library in it, is not the current user's alone to write."""
+
+
+class ExcitationError(ValueError):
+    """No excitation trajectory within the given bounds determines every base parameter."""

@@ -7,5 +7,6 @@ Thin ROS adapters: the rclpy nodes and what only they need.
 * :mod:`.diagnostics`, :mod:`.effort_outputs`, :mod:`.feedforward`,
   :mod:`.wrench_input`, :mod:`.description`: the node's other inputs and outputs.
 * :mod:`.callbacks`: callbacks that survive unexpected exceptions, the bounded input backlog.
+* :mod:`.joint_trajectory`: one JointTrajectory for a controller (``excitation_trajectory``).
 * :mod:`.shutdown`: stop signals; :mod:`.rclpy_adapter`: rclpy beyond its public API.
 """
