@@ -1,16 +1,21 @@
 """
-``trajectory_publisher``: the report's test trajectory as JointState on ``joint_states``.
+``trajectory_publisher``: the report's test trajectory, or a CSV's, as JointState messages.
 
-q1 = A1 sin t, q2 = A2 cos 2t, q3 = A3 sin 3t with their exact velocities,
-where t [s] is the node-clock time since the first message (so the first
-message is at t = 0), and each message is stamped with the node clock.
+The report's: q1 = A1 sin t, q2 = A2 cos 2t, q3 = A3 sin 3t with their exact
+velocities; a CSV's (``csv_file``, :mod:`..io.trajectory_csv`, e.g. from
+``excitation_trajectory``): its joints, q and q̇ at t interpolated between
+its rows, from its first row to its last.  t [s] is the node-clock time
+since the first message (so the first message is at t = 0), and each
+message is stamped with the node clock.  A CSV's last row is published when
+t reaches it, then the publisher exits 0.
 
-Parameters: ``amplitudes`` (A1 m, A2 rad, A3 rad; default [1, 1, 1]),
-``rate`` (Hz, default 1000), ``duration`` (s; > 0: publish for t in
-[0, duration] then exit 0; 0 = until stopped), ``joint_names`` (default
-from ``config/prr.yaml``), ``frame_id`` (default ''), ``wait_for_subscribers``
-(start only once that many subscriptions are matched; default 0), and
-``executor`` (as the node's).
+Parameters: ``csv_file`` (default '': the report trajectory),
+``amplitudes`` (A1 m, A2 rad, A3 rad; default [1, 1, 1]), ``rate`` (Hz,
+default 1000), ``duration`` (s; > 0: publish for t in [0, duration] then
+exit 0; 0 = until stopped, or a CSV's end), ``joint_names`` (the report
+trajectory's; default from ``config/prr.yaml``; a CSV names its joints),
+``frame_id`` (default ''), ``wait_for_subscribers`` (start only once that
+many subscriptions are matched; default 0), and ``executor`` (as the node's).
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
 
 from ..core.errors import ConfigError
+from ..io.trajectory_csv import read_trajectory_csv, TrajectoryTable
 from ..params.files import default_config_path, read_parameters
 from ..params.values import at_least, numbers
 
@@ -38,7 +44,7 @@ NODE_NAME = 'trajectory_publisher'
 
 
 class TrajectoryPublisher(Node):
-    """Publish the report trajectory at ``rate`` Hz; :attr:`done` once ``duration`` is over."""
+    """Publish the report's or a CSV's trajectory at ``rate`` Hz; :attr:`done` once over."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
@@ -46,7 +52,8 @@ class TrajectoryPublisher(Node):
         flexible = ParameterDescriptor(dynamic_typing=True)
         defaults = {'amplitudes': list(AMPLITUDES), 'rate': 1000.0, 'duration': 0.0,
                     'joint_names': list(joint_names), 'frame_id': '',
-                    'wait_for_subscribers': 0, 'qos_depth': 100, 'executor': 'events'}
+                    'wait_for_subscribers': 0, 'qos_depth': 100, 'executor': 'events',
+                    'csv_file': ''}
         for name, value in defaults.items():
             self.declare_parameter(name, value, flexible)
         values = {name: plain_value(self.get_parameter(name).value) for name in defaults}
@@ -59,6 +66,9 @@ class TrajectoryPublisher(Node):
             raise ConfigError(f'joint_names must be 3 distinct non-empty strings, '
                               f'got {names!r}')
         self.joint_names = names
+        self.table = self._table(values['csv_file'], names != list(joint_names))
+        if self.table is not None:
+            self.joint_names = list(self.table.names)
         self.frame_id = values['frame_id']
         if not isinstance(self.frame_id, str):
             raise ConfigError(f'frame_id must be a string, got {self.frame_id!r}')
@@ -81,6 +91,25 @@ class TrajectoryPublisher(Node):
         self.done = False
         self.timer = self.create_timer(1.0 / self.rate, self._tick)
 
+    @staticmethod
+    def _table(csv_file: Any, named: bool) -> TrajectoryTable | None:
+        """Return the CSV trajectory of ``csv_file`` (None if ''); ConfigError if bad."""
+        if not isinstance(csv_file, str):
+            raise ConfigError(f'csv_file must be a path, got {csv_file!r}')
+        if not csv_file:
+            return None
+        if named:
+            raise ConfigError('joint_names is the report trajectory\'s: the CSV of csv_file '
+                              'names its joints')
+        return read_trajectory_csv(csv_file)
+
+    def _describe(self) -> str:
+        if self.table is None:
+            return (f'q1 = {self.amplitudes[0]:g} sin t, q2 = {self.amplitudes[1]:g} cos 2t, '
+                    f'q3 = {self.amplitudes[2]:g} sin 3t')
+        return (f'{self.table.source} ({len(self.table.names)} joints, '
+                f'{self.table.duration:g} s)')
+
     def _tick(self) -> None:
         if self.done:
             return
@@ -90,10 +119,8 @@ class TrajectoryPublisher(Node):
                 return
             self.start_ns = -1  # the first message goes out at the next tick
             self.get_logger().info(
-                f'publishing q1 = {self.amplitudes[0]:g} sin t, q2 = {self.amplitudes[1]:g} '
-                f'cos 2t, q3 = {self.amplitudes[2]:g} sin 3t on {self.publisher.topic_name} '
-                f'at {self.rate:g} Hz'
-                + (f' for {self.duration:g} s' if self.duration else ''))
+                f'publishing {self._describe()} on {self.publisher.topic_name} at '
+                f'{self.rate:g} Hz' + (f' for {self.duration:g} s' if self.duration else ''))
             return
         if self.start_ns < 0:
             self.start_ns = now.nanoseconds
@@ -102,7 +129,14 @@ class TrajectoryPublisher(Node):
             self.done = True
             self.timer.cancel()
             return
-        q, qd, _ = report_trajectory(t, self.amplitudes)
+        if self.table is None:
+            q, qd, _ = report_trajectory(t, self.amplitudes)
+        else:
+            if t >= self.table.duration:  # its last row, then done
+                t = self.table.duration
+                self.done = True
+                self.timer.cancel()
+            q, qd = self.table.sample(t)
         message = JointState(name=self.joint_names, position=q.tolist(), velocity=qd.tolist())
         message.header.stamp = now.to_msg()
         message.header.frame_id = self.frame_id
