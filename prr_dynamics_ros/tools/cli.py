@@ -246,6 +246,22 @@ def report_stop(prog: str, interrupt: KeyboardInterrupt, outcome: str = '') -> i
     return 143 if terminated else 130
 
 
+class _Deferrable:
+    """A stop handler that raises once (:func:`raise_stop`), and only records once ``deferred``."""
+
+    def __init__(self) -> None:
+        self.deferred = False
+        self.raised = False
+        self.received: list[int] = []
+
+    def handle(self, signum: int, frame: Any) -> None:
+        if self.deferred or self.raised:
+            self.received.append(signum)
+            return
+        self.raised = True
+        raise_stop(signum, frame)
+
+
 def write_outputs(prog: str, work: Callable[[Staged], None],
                   errors: tuple[type[Exception], ...]) -> int:
     """
@@ -255,12 +271,18 @@ def write_outputs(prog: str, work: Callable[[Staged], None],
     (:meth:`Staged.file`); they are renamed into place when it returns (0).
     One of ``errors`` ends as the tool's error line (:func:`report_error`, 1
     or 2), a stop signal as its stop line (:func:`report_stop`, 130 or 143);
-    then nothing is written.
+    then nothing is written.  Once ``work`` is over, a stop signal no longer
+    interrupts: the files are renamed into place and the temporary ones
+    removed, and then the stop line says that the outputs are complete.
     """
     staged = Staged()
-    with stop_signals():
+    stops = _Deferrable()
+    with stop_signals(stops.handle):
         try:
-            work(staged)
+            try:
+                work(staged)
+            finally:
+                stops.deferred = True
             staged.commit()
         except errors as error:
             return report_error(prog, error)
@@ -268,4 +290,7 @@ def write_outputs(prog: str, work: Callable[[Staged], None],
             return report_stop(prog, interrupt, staged.outcome())
         finally:
             staged.discard()
+    if stops.received:
+        stop = Terminated() if stops.received[0] == signal.SIGTERM else Interrupted()
+        return report_stop(prog, stop, 'the outputs are complete')
     return 0
