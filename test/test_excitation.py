@@ -185,8 +185,8 @@ def test_without_friction_the_rigid_body_base_regressor():
     t = np.arange(500) * trajectory.period / 500
     w = problem.base.columns(model.regressor(*trajectory.evaluate(t))) / problem.scale
     singular = np.linalg.svd(w.reshape(-1, 7), compute_uv=False)
-    assert problem.condition(trajectory, 500) == pytest.approx(singular[0] / singular[-1],
-                                                              rel=1e-9)
+    expected = singular[0] / singular[-1]
+    assert problem.condition(trajectory, 500) == pytest.approx(expected, rel=1e-9)
 
 
 def test_a_seven_joint_arm():
@@ -309,6 +309,11 @@ def test_the_tool_takes_limits_from_the_command_line(tmp_path):
     ((*PRR, '--duration', '2', '--start', '0', '4', '0'),
      "joint 'joint2': the start 4 is not inside the position limits", 2),
     ((*PRR, '--duration', '2', '--start', '0', '0'), '--start needs 3 values', 2),
+    ((*PRR, '--duration', '2', '--publish', 'bad topic'),
+     "--publish 'bad topic': Invalid topic name: topic name must not contain characters", 2),
+    ((*PRR, '--duration', '2', '--publish', '/arm/joint_trajectory', '--publish-rate', '300'),
+     'the duration 2 s is not a whole number of samples at 300 Hz', 2),
+    ((*PRR, '--duration', '2', '--seed', '-1'), '--seed must be >= 0, got -1', 2),
     ((*PRR, '--duration', '2', *QUICK, '--limit', 'all', '-0.0000001', '0.0000001'),
      'no trajectory within the bounds excites every base parameter', 1),
 ])

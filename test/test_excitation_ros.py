@@ -1,9 +1,11 @@
-"""Excitation trajectories over DDS: trajectory_publisher plays a CSV, --publish sends one message."""
+"""Excitation trajectories over DDS: trajectory_publisher plays a CSV, and --publish."""
 
 from __future__ import annotations
 
 import csv
 import re
+import signal
+import time
 
 import numpy as np
 from node_harness import Peer, Process, run, start_node, stamp_ns
@@ -129,3 +131,26 @@ def test_excitation_trajectory_says_when_nobody_listens(colcon_install, tmp_path
                              '/nobody/joint_trajectory within 0.5 s; not published\n')
     assert output.is_file()  # the CSV is complete before publishing
     assert f'wrote {output}' in result.stdout
+
+
+def test_a_stop_signal_while_waiting_for_a_subscriber(colcon_install, tmp_path):
+    output = tmp_path / 'excitation.csv'
+    for sig, code, word in ((signal.SIGINT, 130, 'interrupted'),
+                            (signal.SIGTERM, 143, 'terminated')):
+        output.unlink(missing_ok=True)
+        tool = Process(colcon_install, 'excitation_trajectory',
+                       ['--urdf', str(PRR_URDF), '--duration', '1', '--starts', '1',
+                        '--iterations', '3', '--output', str(output), '--publish',
+                        '/nobody/joint_trajectory', '--wait', '60'], tmp_path / f'{word}.log')
+        try:
+            deadline = time.monotonic() + 120
+            while not output.exists():  # then it imports rclpy and waits
+                assert tool.popen.poll() is None and time.monotonic() < deadline, tool.output()
+                time.sleep(0.01)
+            assert tool.stop(sig) == code, tool.output()
+        finally:
+            tool.kill()
+        assert tool.output().endswith(f'excitation_trajectory: {word}; not published\n'), \
+            tool.output()
+        assert 'Traceback' not in tool.output()
+        assert len(output.read_text().splitlines()) == 1002  # complete

@@ -24,7 +24,9 @@ import rclpy
 from builtin_interfaces.msg import Duration as DurationMsg
 from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.exceptions import InvalidTopicNameException
 from rclpy.signals import SignalHandlerOptions
+from rclpy.validate_topic_name import validate_topic_name
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 #: The QoS of the controller's subscription: reliable, volatile.
@@ -42,6 +44,15 @@ class Delivery:
     subscribers: int
     acknowledged: bool
     points: int
+
+
+def topic_error(topic: str) -> str | None:
+    """Return why ``topic`` is not a valid ROS 2 topic name (None if it is)."""
+    try:
+        validate_topic_name(topic)
+    except InvalidTopicNameException as error:
+        return str(error).splitlines()[0].rstrip(':')
+    return None
 
 
 def trajectory_message(names: Sequence[str], times: np.ndarray, q: np.ndarray,

@@ -36,8 +36,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .cli import (add_robot_arguments, report_error, report_stop, robot_from_arguments, Staged,
-                  stop_signals, write_outputs)
+from .cli import (add_robot_arguments, report_stop, robot_from_arguments, Staged, stop_signals,
+                  write_outputs)
 from ..core.errors import ConfigError, ExcitationError
 from ..core.identification import excitation
 from ..core.identification.excitation import Bounds, ExcitationProblem
@@ -143,7 +143,12 @@ def plan(args: argparse.Namespace, model: Any) -> tuple[ExcitationProblem, int]:
         raise ConfigError(f'--harmonics must be >= 2, got {args.harmonics}')
     rows = rows_for(args.duration, args.rate)
     if args.publish is not None:
+        from ..ros.joint_trajectory import topic_error
+
         rows_for(args.duration, args.publish_rate)
+        error = topic_error(args.publish)
+        if error:
+            raise ConfigError(f'--publish {args.publish!r}: {error}')
     bounds = joint_bounds(model.chain.joints, _limits(args.limit, '--limit', 2),
                           _limits(args.velocity_limit, '--velocity-limit', 1),
                           _limits(args.acceleration_limit, '--acceleration-limit', 1))
@@ -224,13 +229,40 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def report(model: Any, problem: ExcitationProblem, found: excitation.Excitation,
+           args: argparse.Namespace, states: Sequence[np.ndarray], seconds: float) -> str:
+    """Return what the tool prints about the trajectory it found."""
+    trajectory = found.trajectory
+    per_period = max(1, round(trajectory.period * args.rate))
+    optimised = problem.condition(trajectory, per_period)
+    baseline = problem.condition(found.baseline, per_period)
+    friction = '' if args.no_friction else f' + {2 * model.dof} friction'
+    start = ', '.join(f'{v:.4g}' for v in problem.start)
+    lines = [
+        f'{PROG}: {model.dof} joints, {problem.base.rank} base parameters{friction}; period '
+        f'{trajectory.period:g} s × {args.periods}, {problem.harmonics} harmonics, rest at '
+        f'start [{start}]',
+        f'condition number over one period at {args.rate:g} Hz (columns scaled by their RMS '
+        'over random states within the bounds):',
+        f'  optimised            {optimised:10.4g}',
+        f'  random multi-sine    {baseline:10.4g}   (same bounds, period and harmonics; seed '
+        f'{args.seed})',
+        f'search: {found.starts} of {found.starts_planned} starts, {seconds:.1f} s'
+        + ('; stopped by --max-time (the best so far is kept)' if found.out_of_time else ''),
+        usage_table(problem.bounds, [', '.join(MOTION_UNITS[j.type])
+                                     for j in model.chain.joints], *states),
+        'self-collision and torque limits are not checked: look at the motion before running '
+        'it on a robot']
+    return '\n'.join(lines)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line tool; return the exit code."""
     parser = _parser()
     args = parser.parse_args(argv)
     if args.output is None and args.publish is None:
         parser.error('give --output FILE.csv, --publish TOPIC or both')
-    result: dict[str, Any] = {}
+    found: dict[str, Any] = {}
 
     def work(staged: Staged) -> None:
         model = robot_from_arguments(args)
@@ -239,46 +271,30 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ConfigError(f'--output {str(args.output)!r}: directory '
                               f'{str(args.output.parent)!r} does not exist')
         began = time.monotonic()
-        found = excitation.optimise(problem, args.seed, args.starts, args.iterations,
-                                    args.max_time)
+        result = excitation.optimise(problem, args.seed, args.starts, args.iterations,
+                                     args.max_time)
         seconds = time.monotonic() - began
-        trajectory = found.trajectory
         times = np.arange(rows + 1) / args.rate
-        states = trajectory.evaluate(times)
+        states = result.trajectory.evaluate(times)
         beyond = excitation.check_samples(problem.bounds, *states)
         if beyond:  # the constraints hold for every t (module docstring): a bug if not
             raise ExcitationError('the trajectory exceeds its limits: ' + '; '.join(beyond))
-        per_period = max(1, round(trajectory.period * args.rate))
-        optimised = problem.condition(trajectory, per_period)
-        baseline = problem.condition(found.baseline, per_period)
-        friction = '' if args.no_friction else f' + {2 * model.dof} friction'
-        print(f'{PROG}: {model.dof} joints, {problem.base.rank} base parameters{friction}; '
-              f'period {trajectory.period:g} s × {args.periods}, {problem.harmonics} '
-              f'harmonics, rest at start [{", ".join(f"{v:.4g}" for v in problem.start)}]')
-        print(f'condition number over one period at {args.rate:g} Hz (columns scaled by their '
-              'RMS over random states within the bounds):')
-        print(f'  optimised            {optimised:10.4g}')
-        print(f'  random multi-sine    {baseline:10.4g}   (same bounds, period and harmonics; '
-              f'seed {args.seed})')
-        print(f'search: {found.starts} of {found.starts_planned} starts, {seconds:.1f} s'
-              + ('; stopped by --max-time (the best so far is kept)' if found.out_of_time
-                 else ''))
-        print(usage_table(problem.bounds, [', '.join(MOTION_UNITS[j.type])
-                                           for j in model.chain.joints], *states))
-        print('self-collision and torque limits are not checked: look at the motion before '
-              'running it on a robot')
+        print(report(model, problem, result, args, states, seconds))
         if args.output is not None:
             write_trajectory_csv(staged.file(args.output), model.joint_names, times, *states)
-        result.update(trajectory=trajectory, names=model.joint_names, samples=rows + 1)
+        found.update(trajectory=result.trajectory, names=model.joint_names, samples=rows + 1)
 
-    code = write_outputs(PROG, work, (ConfigError, ExcitationError, OSError))
-    if code != 0:
-        return code
-    if args.output is not None:
-        print(f'{PROG}: wrote {args.output} ({result["samples"]} samples at {args.rate:g} Hz)')
-    if args.publish is not None:
-        return publish(args, result['names'], result['trajectory'])
-    return 0
+    with stop_signals():  # from the end of write_outputs' to the end of publishing
+        try:
+            code = write_outputs(PROG, work, (ConfigError, ExcitationError, OSError))
+            if code == 0 and args.output is not None:
+                print(f'{PROG}: wrote {args.output} ({found["samples"]} samples at '
+                      f'{args.rate:g} Hz)', flush=True)
+            if code == 0 and args.publish is not None:
+                code = publish(args, found['names'], found['trajectory'])
+        except KeyboardInterrupt as interrupt:
+            code = report_stop(PROG, interrupt, 'not published' if args.publish else '')
+    return code
 
 
 def publish(args: argparse.Namespace, names: Sequence[str], trajectory: Any) -> int:
@@ -288,13 +304,7 @@ def publish(args: argparse.Namespace, names: Sequence[str], trajectory: Any) -> 
     intervals = rows_for(args.duration, args.publish_rate)
     times = np.arange(1, intervals + 1) / args.publish_rate
     message = trajectory_message(names, times, *trajectory.evaluate(times))
-    with stop_signals():
-        try:
-            delivery = publish_trajectory(args.publish, message, args.wait)
-        except KeyboardInterrupt as interrupt:
-            return report_stop(PROG, interrupt, 'not published')
-        except Exception as error:  # rclpy reports a bad topic name as its own exceptions
-            return report_error(PROG, RuntimeError(f'--publish {args.publish}: {error}'))
+    delivery = publish_trajectory(args.publish, message, args.wait)
     if delivery.subscribers == 0:
         print(f'{PROG}: error: no subscriber on {args.publish} within {args.wait:g} s; '
               'not published', file=sys.stderr)

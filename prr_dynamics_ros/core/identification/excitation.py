@@ -465,8 +465,9 @@ def optimise(problem: ExcitationProblem, seed: int = 0, starts: int = STARTS,
 
     ``starts`` random starts of at most ``iterations`` SLSQP iterations each,
     within ``max_time`` seconds in all (the start in progress then ends at
-    its best feasible point so far, at worst its random start).  With the same ``seed`` and budget the
-    result is the same unless ``max_time`` cut the search.  Raises
+    its best feasible point so far, at worst its random start).  With the
+    same ``seed`` and budget the result is the same unless ``max_time`` cut
+    the search.  Raises
     :class:`ExcitationError` if no trajectory excites every base parameter.
     """
     if isinstance(starts, bool) or not isinstance(starts, int) or starts < 1:
