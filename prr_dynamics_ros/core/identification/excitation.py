@@ -77,7 +77,7 @@ REFERENCE_SEED = 1997
 #: Default optimiser budget: random starts, SLSQP iterations per start, seconds in all.
 STARTS = 4
 ITERATIONS = 100
-MAX_TIME = 60.0
+MAX_TIME = 120.0
 #: Relative forward-difference step of the gradient.
 STEP = 1e-6
 #: A trajectory whose cond(W) is not below this leaves some base parameter undetermined.
