@@ -106,7 +106,7 @@ def test_check_samples_names_what_is_exceeded(problem):
 
 
 def base_regressor_condition(model, trajectory, base, scale, samples):
-    """cond of [Y_b, q̇, sign(q̇)] / scale over one period, built here from the model."""
+    """Return cond([Y_b, q̇, sign(q̇)] / scale) over one period, built here from the model."""
     t = np.arange(samples) * trajectory.period / samples
     q, qd, qdd = trajectory.evaluate(t)
     y = model.regressor(q, qd, qdd)[..., base.independent]

@@ -27,7 +27,7 @@ CONTROLLER_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 
 
 def random_excitation(period: float):
-    """A random multi-sine of the PRR's URDF limits, at rest at START."""
+    """Return a random multi-sine within the PRR URDF limits, at rest at START."""
     model = load_urdf(PRR_URDF, gravity=(-9.81, 0.0, 0.0))
     joints = model.chain.joints
     bounds = Bounds(tuple(NAMES), [j.lower for j in joints], [j.upper for j in joints],
