@@ -39,7 +39,7 @@ def test_a_stop_signal_after_the_outputs_are_in_place(tmp_path, monkeypatch, cap
     except KeyboardInterrupt:
         pytest.fail('the stop signal escaped write_outputs')
     assert result == code
-    assert capsys.readouterr().err == f'tool: {word}; the outputs are complete\n'
+    assert capsys.readouterr().err == f'tool: {word}; the outputs were complete and are written\n'
     assert target.read_text() == 'complete\n'
     assert sorted(p.name for p in tmp_path.iterdir()) == ['result.txt']
 

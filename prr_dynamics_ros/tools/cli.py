@@ -273,7 +273,8 @@ def write_outputs(prog: str, work: Callable[[Staged], None],
     or 2), a stop signal as its stop line (:func:`report_stop`, 130 or 143);
     then nothing is written.  Once ``work`` is over, a stop signal no longer
     interrupts: the files are renamed into place and the temporary ones
-    removed, and then the stop line says that the outputs are complete.
+    removed (a signal during the clean-up would otherwise leave them and a
+    traceback), and then the stop line says what :meth:`Staged.outcome` does.
     """
     staged = Staged()
     stops = _Deferrable()
@@ -292,5 +293,5 @@ def write_outputs(prog: str, work: Callable[[Staged], None],
             staged.discard()
     if stops.received:
         stop = Terminated() if stops.received[0] == signal.SIGTERM else Interrupted()
-        return report_stop(prog, stop, 'the outputs are complete')
+        return report_stop(prog, stop, staged.outcome())
     return 0
