@@ -39,6 +39,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .windows import split_windows
+
 #: Samples with |q̇| below this are not fitted [rad/s or m/s].
 MIN_SPEED = 0.01
 #: Default window of :func:`fit_friction_windows` [s].
@@ -171,15 +173,10 @@ def fit_friction_windows(time: ArrayLike, qd: ArrayLike, mass_matrix: ArrayLike,
     dwell = 0.5 * (sign[1:] + sign[:-1]) * dt[:, None]
     slow = np.abs(qd) < min_speed
     slow = (slow[1:] | slow[:-1]).astype(float)
-    index = np.floor((t[:-1] - t[0]) / window).astype(np.int64)
-    starts = np.flatnonzero(np.diff(index, prepend=-1))
-    duration = np.add.reduceat(dt, starts)
-    gap = np.add.reduceat((dt > window).astype(float), starts) > 0
-    whole = (duration >= 0.9 * window) & ~gap
-    sums = [np.add.reduceat(x, starts, axis=0) / duration[:, None]
-            for x in (impulse, travel, dwell)]
-    y, v, s = sums
-    lazy = np.add.reduceat(slow, starts, axis=0) > 0
+    windows = split_windows(t, window)
+    starts, whole = windows.starts, windows.complete
+    y, v, s = (windows.sums(x) / windows.duration[:, None] for x in (impulse, travel, dwell))
+    lazy = windows.sums(slow) > 0
     counts = np.diff(np.append(starts, count - 1))
     fits = []
     for j in range(n):
