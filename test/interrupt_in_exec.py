@@ -17,7 +17,7 @@ import signal
 import sys
 
 from prr_dynamics_ros.tools import (compare_effort, fleet, identify_dynamics, identify_friction,
-                                    plot_dynamics, process_bag, symbolic)
+                                    identify_payload, plot_dynamics, process_bag, symbolic)
 
 SIGNAL = getattr(signal, 'SIG' + os.environ.get('STOP_SIGNAL', 'INT'))
 LIBRARY = f'import os, time\nos.kill(os.getpid(), {int(SIGNAL)})\ntime.sleep(30)\n'
@@ -39,6 +39,7 @@ TOOLS = {
     'compare_effort': (compare_effort, [(compare_effort, 'load_effort')]),
     'identify_friction': (identify_friction, [(identify_friction, 'identify')]),
     'identify_dynamics': (identify_dynamics, [(identify_dynamics, 'load_effort')]),
+    'identify_payload': (identify_payload, [(identify_payload, 'identify')]),
     'symbolic': (symbolic, [(symbolic, 'derive')]),
 }
 

@@ -31,6 +31,7 @@ import numpy as np
 from urdf_oracle import PANDA, PANDA_FINGERS, UR5
 from prr_dynamics_ros.core.estimation.settings import encoder_resolution
 from prr_dynamics_ros.core.model import RobotModel
+from prr_dynamics_ros.core.robot.chain import Link
 from prr_dynamics_ros.params.robot import load_urdf
 
 REPO = Path(__file__).resolve().parent.parent
@@ -72,14 +73,20 @@ def package_model(robot: str) -> RobotModel:
     return load_urdf(urdf, gravity=gravity, fixed_joints=fixed)
 
 
-def mujoco_xml(robot: str, text: str | None = None) -> str:
+def mujoco_xml(robot: str, text: str | None = None, *, payload: Link | None = None) -> str:
     """
     Return the robot's URDF for MuJoCo: no visuals, collisions, dynamics; fixed fingers.
 
     ``text``: URDF text to use instead of the robot's file (the same joints).
+    ``payload`` (mass, centre of mass and inertia about it in the tip link's
+    frame) is added as a body of its own, ``payload``, fixed to the tip link
+    (the package's ``tip_link``): MuJoCo keeps it a separate body welded to
+    the link, and the package's model knows nothing of it.
     """
     urdf, _, fixed = ROBOTS[robot]
     root = ET.parse(urdf).getroot() if text is None else ET.fromstring(text)
+    if payload is not None:
+        _add_payload(root, package_model(robot).tip_link, payload)
     for link in root.iter('link'):
         for tag in ('visual', 'collision'):
             for element in link.findall(tag):
@@ -95,6 +102,22 @@ def mujoco_xml(robot: str, text: str | None = None) -> str:
     ET.SubElement(extension, 'compiler', discardvisual='true', balanceinertia='false',
                   fusestatic='false')
     return ET.tostring(root, encoding='unicode')
+
+
+def _add_payload(root: ET.Element, tip: str, payload: Link) -> None:
+    """Append a link ``payload`` with ``payload``'s inertial and a fixed joint to ``tip``."""
+    link = ET.SubElement(root, 'link', name='payload')
+    inertial = ET.SubElement(link, 'inertial')
+    ET.SubElement(inertial, 'origin', xyz=' '.join(repr(float(c)) for c in payload.com),
+                  rpy='0 0 0')
+    ET.SubElement(inertial, 'mass', value=repr(float(payload.mass)))
+    i = payload.inertia.tolist()
+    ET.SubElement(inertial, 'inertia', ixx=repr(i[0][0]), ixy=repr(i[0][1]), ixz=repr(i[0][2]),
+                  iyy=repr(i[1][1]), iyz=repr(i[1][2]), izz=repr(i[2][2]))
+    joint = ET.SubElement(root, 'joint', name='payload_joint', type='fixed')
+    ET.SubElement(joint, 'parent', link=tip)
+    ET.SubElement(joint, 'child', link='payload')
+    ET.SubElement(joint, 'origin', xyz='0 0 0', rpy='0 0 0')
 
 
 def reference(time: np.ndarray, dof: int, seed: int = 0, speed: float = SPEED,
@@ -122,7 +145,8 @@ def simulate(robot: str, duration: float = 20.0, rate: float = 1000.0, substeps:
              seed: int = 0, bandwidth: float = 5.0, continuous: bool = False,
              damping: np.ndarray | None = None, coulomb: np.ndarray | None = None,
              speed: float = SPEED, center: np.ndarray | None = None,
-             urdf: str | None = None, compensate: bool = False) -> Run:
+             urdf: str | None = None, compensate: bool = False,
+             payload: Link | None = None) -> Run:
     """
     Simulate ``robot`` tracking :func:`reference` for ``duration`` s.
 
@@ -141,11 +165,13 @@ def simulate(robot: str, duration: float = 20.0, rate: float = 1000.0, substeps:
     ``compensate`` the controller adds the friction of the simulator's own q̇
     to its torque (a torque loop that knows its friction; the joints then
     never stick at a reversal, where an uncompensated light joint sticks
-    until the PD torque overcomes its Coulomb friction).
+    until the PD torque overcomes its Coulomb friction).  ``payload``: a body
+    fixed to the tip link (:func:`mujoco_xml`), which the controller (MuJoCo's
+    inverse dynamics) knows.
     """
     import mujoco
 
-    model = mujoco.MjModel.from_xml_string(mujoco_xml(robot, urdf))
+    model = mujoco.MjModel.from_xml_string(mujoco_xml(robot, urdf, payload=payload))
     _, gravity, _ = ROBOTS[robot]
     model.opt.gravity[:] = gravity
     model.opt.timestep = 1.0 / rate / substeps

@@ -27,3 +27,7 @@ class CompileError(RuntimeError):
 
 class UntrustedCacheError(RuntimeError):
     """The kernel cache, or a library in it, is not the current user's alone to write."""
+
+
+class IdentificationError(ValueError):
+    """A recording that cannot identify what was asked of it: the reason in words."""

@@ -21,12 +21,17 @@ Velocities and accelerations come from a causal estimator, chosen by name
 Either can be low-pass filtered (``acceleration_cutoff``).  The first samples
 of a run, before an estimate exists, give no output: 2 with measured
 velocities, 4 with estimated ones.
+
+:class:`RecentSamples` keeps the last seconds of samples with their efforts
+(the node's ``~/estimate_payload`` fits them).
 """
 
 from __future__ import annotations
 
 import math
 from typing import Sequence
+
+import numpy as np
 
 from .dynamics.wrench import wrench_effort
 from .effort.external import ExternalTorqueStage
@@ -48,20 +53,24 @@ class LiveSample:
     ``external``: τ_ext (n floats) when the pipeline has an external-torque
     stage and the sample carried efforts, else ``None``.  ``wrench_torque``:
     −Jᵀw of the known wrench the sample was given (already in ``torque``), or
-    ``None``.
+    ``None``; ``effort``: the sample's efforts as it carried them (n floats,
+    model order) when the pipeline has an external-torque stage, else ``None``.
     """
 
-    __slots__ = ('q', 'qd', 'qdd', 'terms', 'mass_matrix', 'external', 'wrench_torque')
+    __slots__ = ('q', 'qd', 'qdd', 'terms', 'mass_matrix', 'external', 'wrench_torque',
+                 'effort')
 
     def __init__(self, q: list[float], qd: list[float], qdd: list[float],
                  terms: dict[str, list[float]], mass_matrix: list[float],
                  external: list[float] | None = None,
-                 wrench_torque: list[float] | None = None) -> None:
+                 wrench_torque: list[float] | None = None,
+                 effort: list[float] | None = None) -> None:
         self.q, self.qd, self.qdd = q, qd, qdd
         self.terms = terms
         self.mass_matrix = mass_matrix
         self.external = external
         self.wrench_torque = wrench_torque
+        self.effort = effort
 
 
 class LivePipeline:
@@ -259,4 +268,98 @@ class LivePipeline:
             tau_ext = external.update(stamp_ns, q, qd, terms, mass, tau_measured, known)
         elif external is not None:
             external.reset()
-        return LiveSample(q, qd, qdd, terms, mass, tau_ext, known)
+        return LiveSample(q, qd, qdd, terms, mass, tau_ext, known, tau_measured)
+
+
+class RecentSamples:
+    """
+    The samples of the last ``duration`` s: stamp, q, q̇ and effort, in a ring of numpy rows.
+
+    One row per :meth:`append` (n joints: 1 + 3·n floats), overwriting the
+    oldest once the ring holds ``duration`` s; the ring grows (doubling)
+    while it holds less, up to ``duration`` × :data:`MAX_RATE` rows, so a
+    faster stream keeps its last ``capacity`` rows only.  Times are seconds
+    from the first stamp appended.  Not thread-safe: append and read from
+    one thread (the node's executor).
+    """
+
+    #: Samples per second the ring is sized for at most [Hz].
+    MAX_RATE = 2000.0
+    #: Rows of a new ring.
+    INITIAL = 1024
+
+    def __init__(self, dof: int, duration: float) -> None:
+        if not duration > 0:
+            raise ValueError(f'duration must be > 0, got {duration!r}')
+        self.dof = dof
+        self.duration = float(duration)
+        self._rows = np.empty((self.INITIAL, 1 + 3 * dof))
+        self._start = 0      # the oldest row
+        self._count = 0
+        self._origin: int | None = None
+
+    @property
+    def count(self) -> int:
+        """Return the number of samples held."""
+        return self._count
+
+    @property
+    def limit(self) -> int:
+        """Return the most rows the ring grows to: ``duration`` × :data:`MAX_RATE`."""
+        return max(self.INITIAL, int(math.ceil(self.duration * self.MAX_RATE)))
+
+    def resize(self, duration: float) -> None:
+        """Hold ``duration`` s from now on; a shorter one keeps the newest samples."""
+        if not duration > 0:
+            raise ValueError(f'duration must be > 0, got {duration!r}')
+        self.duration = float(duration)
+        if len(self._rows) > self.limit:
+            self._regrow(self.limit)
+
+    def append(self, stamp_ns: int, q: Sequence[float], qd: Sequence[float],
+               effort: Sequence[float]) -> None:
+        """Add one sample (stamp [ns], increasing; n floats each, model order)."""
+        if self._origin is None:
+            self._origin = stamp_ns
+        t = (stamp_ns - self._origin) * 1e-9
+        rows = self._rows
+        size = len(rows)
+        if self._count == size:
+            if t - rows[self._start, 0] < self.duration and size < self.limit:
+                self._regrow(min(2 * size, self.limit))
+                rows, size = self._rows, len(self._rows)
+            else:
+                self._start = (self._start + 1) % size
+                self._count -= 1
+        rows[(self._start + self._count) % size] = (t, *q, *qd, *effort)
+        self._count += 1
+
+    def _ordered(self) -> np.ndarray:
+        """Return the rows held, oldest first (a copy)."""
+        end = self._start + self._count
+        rows = self._rows
+        if end <= len(rows):
+            return rows[self._start:end].copy()
+        return np.concatenate([rows[self._start:], rows[:end - len(rows)]])
+
+    def _regrow(self, size: int) -> None:
+        ordered = self._ordered()[-size:]
+        self._rows = np.empty((size, 1 + 3 * self.dof))
+        self._rows[:len(ordered)] = ordered
+        self._start, self._count = 0, len(ordered)
+
+    def latest(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """
+        Return the samples of the last ``duration`` s, oldest first: t [s], q, q̇, effort.
+
+        Copies: (N,), (N, n), (N, n), (N, n).
+        """
+        rows = self._ordered()
+        if len(rows):
+            rows = rows[rows[:, 0] >= rows[-1, 0] - self.duration]
+        n = self.dof
+        return rows[:, 0], rows[:, 1:1 + n], rows[:, 1 + n:1 + 2 * n], rows[:, 1 + 2 * n:]
+
+    def clear(self) -> None:
+        """Forget every sample."""
+        self._start = self._count = 0

@@ -60,7 +60,7 @@ class Windows:
         return len(self.starts)
 
     def sums(self, values: np.ndarray) -> np.ndarray:
-        """Return the sums (W, ...) over each window of per-interval ``values`` (N − 1, ...)."""
+        """Return the sum (W, ...) over each window of per-interval ``values`` (N − 1, ...)."""
         return np.add.reduceat(values, self.starts, axis=0)
 
 
