@@ -52,7 +52,10 @@ NODE_SETTINGS: dict[str, Any] = {
     'robot_description_source': 'parameter',  # parameter, topic (robot_description) or file
     'tool_wrench_timeout': 0.5,   # s: an older ~/tool_wrench stops being applied
     'publish_coriolis_matrix': False,  # also publish (and record) ~/coriolis_matrix
+    'payload_window': 10.0,       # s: ~/estimate_payload fits the samples of the last this long
 }
+#: [s] the longest payload_window (the node holds 1 + 3·n floats per sample of it).
+MAX_PAYLOAD_WINDOW = 120.0
 #: The settings of the effort outputs, read at start (they decide which topics exist).
 EFFORT_SETTINGS = ('effort_kind', 'external_method', 'observer_gain', 'collision_thresholds',
                    'collision_filter', 'collision_duration', 'collision_hold', 'wrench_damping')

@@ -39,6 +39,13 @@ def at_least(name: str, value: Any, low: float, strict: bool) -> float:
     return checked
 
 
+def at_most(name: str, value: float, high: float) -> float:
+    """Check that the number ``value`` of parameter ``name`` is <= ``high``; return it."""
+    if value > high:
+        raise ConfigError(f'{name} must be <= {high:g}, got {value!r}')
+    return value
+
+
 def inertia_tensor(name: str, value: Any) -> np.ndarray:
     """Read an inertia tensor from one number (isotropic), 6 (URDF order) or 9 values."""
     if isinstance(value, (list, tuple)) and len(value) == 6:

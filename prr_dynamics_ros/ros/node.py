@@ -45,18 +45,20 @@ from ..io.bag_writer import BagWriter as BagRecorder, RecordingError, STORAGES
 from ..io.messages import DecodedJointState, JointStateDecoder, OutputEncoder
 from ..params import robot as robot_source
 from ..params.files import default_config_path, NODE_NAME, read_parameters
-from ..params.node import EFFORT_SETTINGS, NODE_SETTINGS, RCLPY_PARAMETERS
+from ..params.node import EFFORT_SETTINGS, MAX_PAYLOAD_WINDOW, NODE_SETTINGS, RCLPY_PARAMETERS
 from ..params.prr import ROBOT_PARAMETERS
-from ..params.values import at_least
+from ..params.values import at_least, at_most
 from . import (callbacks, description, diagnostics, feedforward, parameters, rclpy_adapter,
                shutdown, wrench_input)
 from .effort_outputs import effort_stage, EffortOutputs
+from .payload_service import PayloadService
 
 EXECUTORS = ('events', 'single_threaded')
 #: Settings that a runtime change applies without rebuilding the pipeline (the others can
 #: only change at start, or configure the estimators).
 _NOT_PIPELINE = ('warn_throttle_period', 'tool_wrench_timeout', 'input_qos_depth',
-                 'output_qos_depth', 'record_bag', 'record_storage', 'executor')
+                 'output_qos_depth', 'record_bag', 'record_storage', 'executor',
+                 'payload_window')
 #: Exit code for invalid parameters (as the other tools).
 EXIT_INVALID = 2
 #: s between two looks for kernels compiled off the executor thread.
@@ -157,6 +159,8 @@ def validate_settings(values: dict[str, Any]) -> dict[str, Any]:
         'snap_noise': _positive('snap_noise', values['snap_noise']),
         'tool_wrench_timeout': at_least('tool_wrench_timeout',
                                         values['tool_wrench_timeout'], 0.0, strict=True),
+        'payload_window': at_most('payload_window', at_least(
+            'payload_window', values['payload_window'], 0.0, strict=True), MAX_PAYLOAD_WINDOW),
     }
     if not isinstance(values['publish_coriolis_matrix'], bool):
         raise ConfigError(f'publish_coriolis_matrix must be true or false, got '
@@ -253,6 +257,7 @@ class InverseDynamicsNode(Node):
             self.get_logger().warning)
         self.diagnostics = diagnostics.Diagnostics(self)
         self.feedforward = feedforward.Feedforward(self)
+        self.payload_service = PayloadService(self, settings['payload_window'])
         self.wrench = wrench_input.WrenchInput(self)
         # Last, so that no input waits in the queue while the rest is set up.
         # Raw: the messages arrive as CDR bytes, decoded here (JointStateDecoder) and
@@ -404,6 +409,7 @@ class InverseDynamicsNode(Node):
         else:   # the estimators keep their state: the next sample uses the new model
             self._use_model(self.model)
         self.settings = built.settings
+        self.payload_service.resize(built.settings['payload_window'])
         self.get_logger().info(
             f'parameters changed at runtime: {", ".join(change.names)}'
             + (f'; model rebuilt ({self.source_text()}, payload {self.payload_text()})'
@@ -535,6 +541,7 @@ class InverseDynamicsNode(Node):
             if result.external is not None:
                 self.effort.publish(message.sec, message.nanosec, message.frame_id, result,
                                     received if recorder is not None else 0)
+                self.payload_service.record(stamp, result)
         elif result is not None:
             self._warn(result, message)
         if self.pipeline.restarts != self._restarts:

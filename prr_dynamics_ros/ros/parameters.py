@@ -32,7 +32,7 @@ from rclpy.parameter import Parameter
 
 from ..core.errors import ConfigError
 from ..core.robot.prr import LINKS
-from ..params.node import EFFORT_SETTINGS
+from ..params.node import EFFORT_SETTINGS, MAX_PAYLOAD_WINDOW
 from ..params.prr import ROBOT_PARAMETERS
 from ..params.robot import PAYLOAD_PARAMETERS, URDF_PARAMETERS
 
@@ -121,6 +121,8 @@ DESCRIPTIONS: dict[str, tuple[str, str, Any, Any]] = {
                        '(read at start)', 's', 0.0, _INF),
     'wrench_damping': ("damping λ of the tip wrench's least squares (read at start)", '',
                        0.0, _INF),
+    'payload_window': ('~/estimate_payload fits the samples with efforts of the last this long '
+                       f'(> 0, at most {MAX_PAYLOAD_WINDOW:g})', 's', 0.0, MAX_PAYLOAD_WINDOW),
 }
 #: Parameters that only take effect at start: a change is refused with this reason.
 READ_AT_START = ('input_qos_depth', 'output_qos_depth', 'record_bag', 'record_storage',

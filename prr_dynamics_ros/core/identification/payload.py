@@ -44,7 +44,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy.optimize
 from numpy.typing import ArrayLike
 
 from ..errors import IdentificationError
@@ -66,8 +65,9 @@ COM_ERROR = 0.003
 INERTIA_ERROR = 5e-4
 #: [kg·m²] smallest principal moment of a fitted inertia (the parameters need it > 0).
 INERTIA_FLOOR = 1e-7
-#: Singular values of the (column-scaled) fit below this fraction of the largest are zero.
-RANK_TOLERANCE = 1e-9
+#: Singular values of the (column-scaled) fit below this fraction of the largest are zero
+#: (the fit is made from the normal equations: their rounding is about 1e-8 of it).
+RANK_TOLERANCE = 1e-6
 #: Joints whose residual RMS is below this fraction of the largest get its weight.
 WEIGHT_FLOOR = 1e-3
 #: Fewest complete windows of a fit.
@@ -210,7 +210,7 @@ def payload_equations(model: Any, time: ArrayLike, q: ArrayLike, qd: ArrayLike,
     regressor = points.means(windows, tip)[complete]
     present = np.zeros(inertial.PER_BODY) if current is None else inertial.link_parameters(
         current)
-    target = measured_mean - rigid + regressor @ present
+    target = measured_mean - rigid + np.einsum('wjk,k->wj', regressor, present)
     counts = np.diff(np.append(windows.starts, len(t) - 1))
     return PayloadEquations(regressor, target, int(counts[complete].sum()))
 
@@ -244,30 +244,61 @@ def _central_gradients(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 @dataclass(frozen=True)
-class _Weighted:
-    """The equations of a fit with each joint's rows weighted: A (rows, 10) and y (rows,)."""
-
-    a: np.ndarray
-    y: np.ndarray
-
-
-def _solve(a: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+class _Normal:
     """
-    Least squares of column-scaled ``a``; return π, the covariance basis and its null space.
+    A least-squares problem |A·x − y|² in normal form: G = AᵀA, b = Aᵀy, yᵀy and rows.
 
-    The covariance of π is σ̂²·``basis``·basisᵀ on the determined directions;
-    ``null`` (10, k) spans the undetermined ones (rank below the tolerance).
+    Made with :func:`numpy.einsum` (plain loops): a threaded BLAS takes tens
+    of ms on these tall, thin matrices when the machine is busy, a few tenths
+    of a ms here.
     """
-    scale = np.linalg.norm(a, axis=0)
+
+    gram: np.ndarray
+    b: np.ndarray
+    yy: float
+    rows: int
+
+    @classmethod
+    def of(cls, a: np.ndarray, y: np.ndarray) -> '_Normal':
+        """Return the normal form of rows ``a`` (M, P) and ``y`` (M,)."""
+        return cls(np.einsum('ij,ik->jk', a, a), np.einsum('ij,i->j', a, y),
+                   float(np.einsum('i,i->', y, y)), len(y))
+
+    def squares(self, x: np.ndarray) -> float:
+        """Return |A·x − y|²."""
+        return max(float(x @ self.gram @ x - 2 * self.b @ x + self.yy), 0.0)
+
+    def columns(self, keep: slice) -> '_Normal':
+        """Return the problem in the unknowns ``keep`` only (the others held at 0)."""
+        return _Normal(self.gram[keep, keep], self.b[keep], self.yy, self.rows)
+
+    def root(self) -> tuple[np.ndarray, np.ndarray]:
+        """Return R (P, P) and z (P,) with |A·x − y|² = |R·x − z|² + yᵀy − |z|²."""
+        values, vectors = np.linalg.eigh(self.gram)
+        top = max(float(values.max()), 0.0)
+        kept = values > (RANK_TOLERANCE ** 2) * top
+        root = np.sqrt(np.where(kept, values, 0.0))
+        z = np.where(kept, vectors.T @ self.b / np.where(kept, root, 1.0), 0.0)
+        return root[:, None] * vectors.T, z
+
+
+def _solve(normal: _Normal) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Solve a least-squares problem, column-scaled; return x, its covariance basis, its null space.
+
+    The covariance of x is σ̂²·``basis``·basisᵀ on the determined
+    directions; ``null`` (P, k) spans the undetermined ones (singular values
+    below :data:`RANK_TOLERANCE` of the largest).
+    """
+    scale = np.sqrt(np.diag(normal.gram)).copy()
     scale[scale == 0] = 1.0
-    # QR first, then the SVD of the small R: a tall SVD is slow in a threaded BLAS
-    orthogonal, r = np.linalg.qr(a / scale)
-    u, s, vt = np.linalg.svd(r)
-    rank = int(np.sum(s > RANK_TOLERANCE * s[0])) if s.size and s[0] > 0 else 0
-    v = vt[:rank].T
-    solution = (v / s[:rank]) @ (u[:, :rank].T @ (orthogonal.T @ y)) / scale
-    basis = (v / s[:rank]) / scale[:, None]
-    null = vt[rank:].T / scale[:, None]
+    values, vectors = np.linalg.eigh(normal.gram / np.outer(scale, scale))
+    top = max(float(values.max()), 0.0) if values.size else 0.0
+    kept = values > (RANK_TOLERANCE ** 2) * top if top > 0 else np.zeros(len(values), bool)
+    v, value = vectors[:, kept], values[kept]
+    solution = v @ ((v.T @ (normal.b / scale)) / value) / scale
+    basis = (v / np.sqrt(value)) / scale[:, None]
+    null = vectors[:, ~kept] / scale[:, None]
     return solution, basis, null
 
 
@@ -345,16 +376,21 @@ def _point_mass_jacobian(p: np.ndarray) -> np.ndarray:
     return jacobian
 
 
-def _weighted(equations: PayloadEquations) -> _Weighted:
+def _residuals(equations: PayloadEquations, p: np.ndarray) -> np.ndarray:
+    """Return target − regressor·π (W, n) of π ``p``."""
+    return equations.target - np.einsum('wjk,k->wj', equations.regressor, p)
+
+
+def _weighted(equations: PayloadEquations) -> _Normal:
     """Weight each joint's rows by the inverse RMS of its residual after an unweighted fit."""
     windows, n, _ = equations.regressor.shape
     a = equations.regressor.reshape(windows * n, -1)
     y = equations.target.reshape(-1)
-    solution, _, _ = _solve(a, y)
-    rms = np.sqrt(np.mean((y - a @ solution).reshape(windows, n) ** 2, axis=0))
+    solution, _, _ = _solve(_Normal.of(a, y))
+    rms = np.sqrt(np.mean(_residuals(equations, solution) ** 2, axis=0))
     rms = np.maximum(rms, WEIGHT_FLOOR * max(float(rms.max()), 1e-300))
     weights = np.tile(1.0 / rms, windows)
-    return _Weighted(a * weights[:, None], y * weights)
+    return _Normal.of(a * weights[:, None], y * weights)
 
 
 def _undetermined(mass_ok: bool, com_ok: np.ndarray) -> str:
@@ -392,9 +428,8 @@ def fit_payload(equations: PayloadEquations) -> PayloadFit:
     if equations.windows < MIN_WINDOWS:
         raise IdentificationError(f'{equations.windows} windows (need {MIN_WINDOWS})')
     w = _weighted(equations)
-    solution, basis, null = _solve(w.a, w.y)
-    left = w.y - w.a @ solution
-    variance = float(left @ left) / max(len(w.y) - inertial.PER_BODY, 1)
+    solution, basis, null = _solve(w)
+    variance = w.squares(solution) / max(w.rows - inertial.PER_BODY, 1)
     mass = float(solution[0])
     mass_error = float(_errors(np.eye(inertial.PER_BODY)[:1], basis, null, variance)[0])
     verdict = _mass_verdict(mass, mass_error)
@@ -412,8 +447,7 @@ def fit_payload(equations: PayloadEquations) -> PayloadFit:
         if np.all(com_error <= COM_ERROR) and np.all(inertia_error <= INERTIA_ERROR):
             p = solution
             if inertial.inconsistency(p) is not None:
-                orthogonal, r = np.linalg.qr(w.a)
-                p = _consistent(r, orthogonal.T @ w.y)
+                p = _consistent(*w.root())
                 note = ('the least-squares fit was not physically consistent: this is the '
                         'nearest consistent payload')
             return _fit(equations, p, mass_error, com_error, inertia_error, 'full', note)
@@ -423,25 +457,28 @@ def fit_payload(equations: PayloadEquations) -> PayloadFit:
     return _point_mass_fit(equations, w, solution, note)
 
 
-def _point_mass_fit(equations: PayloadEquations, w: _Weighted, linear: np.ndarray,
+def _point_mass_fit(equations: PayloadEquations, w: _Normal, linear: np.ndarray,
                     note: str) -> PayloadFit:
     """Fit [m, c] of a point mass (the inertia not determined); refuse what is not determined."""
-    start, _, _ = _solve(w.a[:, :4], w.y)
+    import scipy.optimize   # here: the node imports this module at start
+
+    start, _, _ = _solve(w.columns(slice(0, 4)))
     if start[0] > 0:
         start = np.array([start[0], *(start[1:4] / start[0])])
     else:
         start = np.array([max(float(linear[0]), 1e-3), 0.0, 0.0, 0.0])
+    r, z = w.root()     # 10 residuals instead of one per window and joint
 
     def residual(p: np.ndarray) -> np.ndarray:
-        return w.a @ _point_mass(p) - w.y
+        return r @ _point_mass(p) - z
 
     def jacobian(p: np.ndarray) -> np.ndarray:
-        return w.a @ _point_mass_jacobian(p)
+        return r @ _point_mass_jacobian(p)
 
     p = scipy.optimize.least_squares(residual, start, jac=jacobian, method='lm').x
-    left = residual(p)
-    variance = float(left @ left) / max(len(w.y) - 4, 1)
-    _, basis, null = _solve(jacobian(p), left)
+    variance = w.squares(_point_mass(p)) / max(w.rows - 4, 1)
+    slope = jacobian(p)
+    _, basis, null = _solve(_Normal(slope.T @ slope, np.zeros(4), 0.0, w.rows))
     errors = _errors(np.eye(4), basis, null, variance)
     mass, mass_error, com_error = float(p[0]), float(errors[0]), errors[1:4]
     verdict = _mass_verdict(mass, mass_error)
@@ -468,9 +505,7 @@ def _fit(equations: PayloadEquations, p: np.ndarray, mass_error: float,
          com_error: np.ndarray, inertia_error: np.ndarray, fitted: str, note: str
          ) -> PayloadFit:
     """Return the :class:`PayloadFit` of π ``p`` with its errors and residuals."""
-    windows, n, _ = equations.regressor.shape
-    left = (equations.target - equations.regressor @ p).reshape(windows, n)
-    rms = np.sqrt(np.mean(left ** 2, axis=0))
+    rms = np.sqrt(np.mean(_residuals(equations, p) ** 2, axis=0))
     if fitted == 'none':
         com, central, p = np.zeros(3), np.zeros((3, 3)), np.zeros(inertial.PER_BODY)
     elif fitted == 'point mass':
