@@ -29,6 +29,7 @@ velocities, 4 with estimated ones.
 from __future__ import annotations
 
 import math
+import struct
 from typing import Sequence
 
 import numpy as np
@@ -293,10 +294,16 @@ class RecentSamples:
             raise ValueError(f'duration must be > 0, got {duration!r}')
         self.dof = dof
         self.duration = float(duration)
-        self._rows = np.empty((self.INITIAL, 1 + 3 * dof))
+        # one row packed per sample into the bytes under the array (half a numpy row assignment)
+        self._row = struct.Struct(f'{1 + 3 * dof}d')
+        self._allocate(self.INITIAL)
         self._start = 0      # the oldest row
         self._count = 0
         self._origin: int | None = None
+
+    def _allocate(self, size: int) -> None:
+        self._bytes = bytearray(size * self._row.size)
+        self._rows = np.frombuffer(self._bytes, dtype=np.float64).reshape(size, -1)
 
     @property
     def count(self) -> int:
@@ -331,7 +338,8 @@ class RecentSamples:
             else:
                 self._start = (self._start + 1) % size
                 self._count -= 1
-        rows[(self._start + self._count) % size] = (t, *q, *qd, *effort)
+        self._row.pack_into(self._bytes, ((self._start + self._count) % size) * self._row.size,
+                            t, *q, *qd, *effort)
         self._count += 1
 
     def _ordered(self) -> np.ndarray:
@@ -344,7 +352,7 @@ class RecentSamples:
 
     def _regrow(self, size: int) -> None:
         ordered = self._ordered()[-size:]
-        self._rows = np.empty((size, 1 + 3 * self.dof))
+        self._allocate(size)
         self._rows[:len(ordered)] = ordered
         self._start, self._count = 0, len(ordered)
 

@@ -41,7 +41,7 @@ from std_srvs.srv import Trigger
 from ..core.codegen.compiled import compiler_command
 from ..core.dynamics.kernels import structure_identity, structure_kernels
 from ..core.errors import IdentificationError
-from ..core.identification.payload import identify_payload
+from ..core.identification.payload import identify_payload, warm_up
 from ..core.live import LiveSample, RecentSamples
 from ..core.model import RobotModel
 
@@ -75,27 +75,34 @@ class PayloadService:
         """
         Return ``ready``, ``compiling`` or ``failed`` for the regressor of ``model``'s structure.
 
-        The first look starts the compilation (or the load from the cache) in
-        a thread, of a kernel set of its own, so that the executor thread,
-        which uses the dynamics kernels, never waits for it.
+        The first look starts, in a thread, the compilation (or the load from
+        the cache) of a kernel set of its own, so that the executor thread,
+        which uses the dynamics kernels, never waits for it, and the solvers'
+        imports (:func:`warm_up`).  No compiler: the numpy kernels, ready.
         """
-        if isinstance(compiler_command(), str):   # no compiler: the numpy kernels
-            return 'ready'
         key = structure_identity(model.chain)
         state = self._kernels.get(key)
         if state is None:
             self._kernels[key] = state = 'compiling'
+            compiler = not isinstance(compiler_command(), str)
 
-            def compile_kernels() -> None:
+            def prepare() -> None:
+                built = True
                 try:
-                    built = structure_kernels(model.chain, compiled=True).library(
-                        'identification') is not None
+                    if compiler:
+                        built = structure_kernels(model.chain, compiled=True).library(
+                            'identification') is not None
+                        if built:   # the model's own kernels load it from the cache (ms)
+                            model.kernels.library('identification')
                 except Exception:   # noqa: BLE001 - any failure: the numpy kernels
                     built = False
+                try:
+                    warm_up()
+                except Exception:   # noqa: BLE001 - the request will say what fails
+                    pass
                 self._kernels[key] = 'ready' if built else 'failed'
 
-            threading.Thread(target=compile_kernels, name='prr_dynamics_payload_kernels',
-                             daemon=True).start()
+            threading.Thread(target=prepare, name='prr_dynamics_payload', daemon=True).start()
         return state
 
     def _on_request(self, request: Trigger.Request, response: Trigger.Response
@@ -107,6 +114,11 @@ class PayloadService:
             response.success = True
         except IdentificationError as error:
             response.success, response.message = False, str(error)
+        except Exception as error:   # noqa: BLE001 - a service callback must answer
+            response.success = False
+            response.message = f'the payload fit failed: {type(error).__name__}: {error}'
+            node.get_logger().error(f'{SERVICE[2:]}: {response.message}')
+            return response
         node.get_logger().info(f'{SERVICE[2:]}: '
                                f'{"done" if response.success else "refused"}: '
                                f'{response.message}')
@@ -127,7 +139,8 @@ class PayloadService:
         state = self._kernel_state(model)
         if state == 'compiling':
             raise IdentificationError('the identification kernels of this robot are still '
-                                      'being compiled: call again in a few seconds')
+                                      'being compiled (or loaded): call again in a few '
+                                      'seconds')
         if state == 'failed':
             model = RobotModel(model.chain, model.tip_link, compiled=False)
         started = time.perf_counter()

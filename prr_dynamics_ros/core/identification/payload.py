@@ -28,11 +28,17 @@ velocities of the tip.  So the fit is, in order:
    :data:`COM_ERROR` and :data:`INERTIA_ERROR`; a fit that is not
    physically consistent is replaced by the nearest consistent one (in the
    fit's own metric: cvxpy, the pseudo-inertia positive semidefinite);
-2. else the mass and centre of mass of a point mass (inertia about the centre
-   of mass 0), when their errors are within limits: the result says that
-   the motion did not determine the inertia;
-3. else :class:`IdentificationError` naming what the motion did not
+2. when only the inertia is not determined, the mass and centre of mass of
+   that fit with the inertia 0 (a point mass): fitting a point mass instead
+   would take the torques of an inertia the motion excites a little into the
+   mass and centre of mass (on the benchmark's 3 kg UR5 payload with the
+   live q̇: −1.8 % and 3 mm, against −0.1 % and 0.1 mm);
+3. else, when the 10-parameter fit does not determine the mass and centre
+   of mass, those of a point mass (the inertia's columns left out: a slow
+   motion), when their errors are within the limits;
+4. else :class:`IdentificationError` naming what the motion did not
    determine (the mass, the centre of mass along which tip-frame axes).
+   In cases 2 and 3 the result says that the inertia was not determined.
 
 A mass within 3 standard errors of 0 is no payload (a massless result).
 """
@@ -61,8 +67,9 @@ MASS_ERROR = 0.01
 MASS_FLOOR = 0.005
 #: [m] largest standard error of a determined coordinate of the centre of mass.
 COM_ERROR = 0.003
-#: [kg·m²] largest standard error of a determined entry of the inertia about the centre of mass.
-INERTIA_ERROR = 5e-4
+#: [kg·m²] largest standard error of a determined entry of the inertia about the centre of mass
+#: (such an error costs under 0.01 N·m at 5 rad/s² of the tip).
+INERTIA_ERROR = 1e-3
 #: [kg·m²] smallest principal moment of a fitted inertia (the parameters need it > 0).
 INERTIA_FLOOR = 1e-7
 #: Singular values of the (column-scaled) fit below this fraction of the largest are zero
@@ -347,6 +354,19 @@ def _consistent(r: np.ndarray, z: np.ndarray) -> np.ndarray:
         return np.array(_PROJECTION['x'].value, dtype=float)
 
 
+def warm_up() -> None:
+    """
+    Import the solvers and solve the consistent fit's problem once (about a second).
+
+    What a first fit would otherwise pay: the node runs this in a thread at
+    start, so that its first request is as quick as the others.
+    """
+    import scipy.optimize  # noqa: F401 - the point-mass fit's
+
+    _consistent(np.eye(inertial.PER_BODY), inertial.link_parameters(
+        Link(1.0, np.zeros(3), 1e-3 * np.eye(3))))
+
+
 def _definite(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Return the centre of mass, the inertia about it (moments ≥ INERTIA_FLOOR) and its π."""
     com, central = _com_and_inertia(p)
@@ -439,27 +459,37 @@ def fit_payload(equations: PayloadEquations) -> PayloadFit:
         return _fit(equations, np.zeros(inertial.PER_BODY), mass_error, np.full(3, np.nan),
                     np.full(6, np.nan), 'none', f'the fitted mass {mass:.3g} ± '
                     f'{mass_error:.2g} kg is within 3 standard errors of 0')
-    note = ''
     if verdict == 'positive':
         com_gradient, inertia_gradient = _central_gradients(solution)
         com_error = _errors(com_gradient, basis, null, variance)
         inertia_error = _errors(inertia_gradient, basis, null, variance)
-        if np.all(com_error <= COM_ERROR) and np.all(inertia_error <= INERTIA_ERROR):
-            p = solution
-            if inertial.inconsistency(p) is not None:
-                p = _consistent(*w.root())
-                note = ('the least-squares fit was not physically consistent: this is the '
-                        'nearest consistent payload')
-            return _fit(equations, p, mass_error, com_error, inertia_error, 'full', note)
-        note = (f'the motion does not determine the inertia (standard errors up to '
-                f'{np.max(inertia_error):.2g} kg·m², limit {INERTIA_ERROR:g}): fitted as a '
-                f'point mass')
-    return _point_mass_fit(equations, w, solution, note)
+        if np.all(com_error <= COM_ERROR):
+            if np.all(inertia_error <= INERTIA_ERROR):
+                p, note = solution, ''
+                if inertial.inconsistency(p) is not None:
+                    p = _consistent(*w.root())
+                    note = ('the least-squares fit was not physically consistent: this is '
+                            'the nearest consistent payload')
+                return _fit(equations, p, mass_error, com_error, inertia_error, 'full', note)
+            # the mass and centre of mass of the 10-parameter fit: a point-mass fit would
+            # take what the inertia does to the torques, partly excited, into them
+            return _fit(equations, _point_mass(np.array([mass, *(solution[1:4] / mass)])),
+                        mass_error, com_error, np.full(6, np.nan), 'point mass',
+                        f'the motion does not determine the inertia (standard errors up to '
+                        f'{np.max(inertia_error):.2g} kg·m², limit {INERTIA_ERROR:g}): the mass '
+                        f'and centre of mass of the fit of all 10 parameters, the inertia 0 '
+                        f'(a point mass)')
+    return _point_mass_fit(equations, w, solution)
 
 
-def _point_mass_fit(equations: PayloadEquations, w: _Normal, linear: np.ndarray,
-                    note: str) -> PayloadFit:
-    """Fit [m, c] of a point mass (the inertia not determined); refuse what is not determined."""
+def _point_mass_fit(equations: PayloadEquations, w: _Normal, linear: np.ndarray
+                    ) -> PayloadFit:
+    """
+    Fit [m, c] of a point mass, the 10-parameter fit not determining them; else refuse.
+
+    For motions that barely excite the inertia (slow ones): its columns
+    dropped, the mass and centre of mass may be determined.
+    """
     import scipy.optimize   # here: the node imports this module at start
 
     start, _, _ = _solve(w.columns(slice(0, 4)))
@@ -498,7 +528,8 @@ def _point_mass_fit(equations: PayloadEquations, w: _Normal, linear: np.ndarray,
             f'nor its inertia ({limits}): move the tip through several orientations, with '
             f'accelerations')
     return _fit(equations, _point_mass(p), mass_error, com_error, np.full(6, np.nan),
-                'point mass', note or 'the inertia was not fitted: a point mass')
+                'point mass', 'the motion does not determine the inertia: a point mass, its '
+                              'mass and centre of mass fitted')
 
 
 def _fit(equations: PayloadEquations, p: np.ndarray, mass_error: float,
