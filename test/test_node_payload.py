@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import time
 
-from node_harness import Peer, start_node, stamp_ns
+from node_harness import Peer, run, start_node, stamp_ns
 import numpy as np
 import mujoco_truth as truth
 import pytest
@@ -150,3 +150,14 @@ def test_the_service_refuses_without_efforts(colcon_install, context, processes,
     assert not refused.success
     assert refused.message.startswith('efforts are ignored (effort_kind: ignore)')
     assert payload_parameters(peer, '/ignoring')['payload.mass'] == 0.0
+
+
+def test_a_bad_payload_window_exits_2_naming_it(colcon_install):
+    for value, reason in (('0.0', 'payload_window must be > 0'),
+                          ('500.0', 'payload_window'), ('[1.0]', 'payload_window')):
+        result = run(colcon_install, 'inverse_dynamics_node',
+                     ['--ros-args', '-p', f'payload_window:={value}'])
+        output = result.stdout + result.stderr
+        assert result.returncode == 2, output
+        assert 'invalid parameter: ' in output and reason in output
+        assert 'Traceback' not in output
