@@ -54,6 +54,7 @@ bench-fleet: $(STAMP)
 
 bench-identification: $(STAMP)
 	$(PY) benchmarks/bench_identification.py
+	$(PY) benchmarks/bench_payload_identification.py
 
 bench-startup: $(STAMP)
 	$(PY) benchmarks/bench_startup.py
