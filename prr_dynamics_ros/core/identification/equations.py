@@ -17,8 +17,8 @@ of Y is linear in q̈, so this is ½(B(q_k) + B(q_k+1))·Δq̇ (the momentum
 change) plus the trapezoid rule of the Coriolis and gravity parts; only q
 and q̇ (from the offline estimator) enter.  Irregular stamps are
 integrated as they come; a window less than 90 % covered, or holding an
-interval longer than itself (a gap), is left out, and so is a joint's
-equation in a window where one of its samples is slower than
+interval longer than itself (a gap), is left out (:func:`.windows.split_windows`),
+and so is a joint's equation in a window where one of its samples is slower than
 ``min_speed`` (near a reversal sign(q̇) is uncertain and stiction rules).
 """
 
@@ -29,6 +29,8 @@ from typing import Any, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
+
+from .windows import split_windows
 
 #: Default window of the equations [s].
 WINDOW = 0.05
@@ -122,8 +124,8 @@ def window_equations(model: Any, time: ArrayLike, q: ArrayLike, qd: ArrayLike,
     dt = np.diff(t)
     if np.any(dt <= 0):
         raise ValueError('time must increase')
-    index = np.floor((t[:-1] - t[0]) / window).astype(np.int64)
-    starts = np.flatnonzero(np.diff(index, prepend=-1))      # first interval of each window
+    windows = split_windows(t, window)
+    starts = windows.starts      # first interval of each window
     ends = np.append(starts[1:], count - 1)
     accel = np.diff(qd, axis=0) / dt[:, None]
     inertial = np.empty((len(starts), n, 10 * n))
@@ -142,7 +144,7 @@ def window_equations(model: Any, time: ArrayLike, q: ArrayLike, qd: ArrayLike,
                     half * (tau[1:] + tau[:-1])]
     viscous, coulomb, constant, torque = (np.add.reduceat(x, starts, axis=0)
                                           for x in per_interval)
-    duration = np.add.reduceat(dt, starts)
+    duration = windows.duration
     friction = np.zeros((len(starts), n, 3 * n))
     joint = np.arange(n)
     for column, values in enumerate((viscous, coulomb, constant)):
@@ -150,8 +152,7 @@ def window_equations(model: Any, time: ArrayLike, q: ArrayLike, qd: ArrayLike,
     slow = np.abs(qd) < min_speed
     slow = (slow[1:] | slow[:-1]).astype(np.int64)
     lazy = np.add.reduceat(slow, starts, axis=0) > 0
-    gap = np.add.reduceat((dt > window).astype(np.int64), starts) > 0
-    whole = (duration >= 0.9 * window) & ~gap
+    whole = windows.complete
     scale = 1.0 / duration
     return Equations(inertial * scale[:, None, None], friction * scale[:, None, None],
                      torque * scale[:, None], whole[:, None] & ~lazy, t[starts] - t[0],
