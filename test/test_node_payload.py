@@ -84,7 +84,7 @@ def _prime(peer: Peer, messages: list[JointState]) -> int:
 
 @pytest.fixture(scope='module')
 def stream():
-    """The UR5 with LOAD, still for 1 s and then moving for 5 s: the messages with efforts."""
+    """Return the messages of the UR5 with LOAD, still for 1 s then moving for 5 s, efforts too."""
     run = truth.simulate('ur5', 5.0, rate=RATE, substeps=16, continuous=True, payload=LOAD)
     sensors = truth.measure(run, 'noisy', seed=4)
     rng = np.random.default_rng(12)

@@ -22,7 +22,8 @@ from prr_dynamics_ros.core.errors import IdentificationError
 from prr_dynamics_ros.core.identification.payload import (
     fit_payload, identify_payload, PayloadEquations, payload_equations)
 from prr_dynamics_ros.core.identification.windows import split_windows, window_points
-from prr_dynamics_ros.core.live import RecentSamples
+from prr_dynamics_ros.core.effort.external import ExternalTorqueStage
+from prr_dynamics_ros.core.live import LivePipeline, LiveSample, RecentSamples
 from prr_dynamics_ros.core.model import RobotModel
 from prr_dynamics_ros.core.robot import inertial
 from prr_dynamics_ros.core.robot.chain import Link, with_payload
@@ -251,6 +252,29 @@ def test_identify_payload_on_mujoco_within_the_targets(recorded, capsys):
     assert mass == pytest.approx(load.mass, rel=0.03)           # the targets
     assert np.linalg.norm(com - load.com) < 0.01
     assert np.allclose(fitted.inertial_parameters[:-10], bare.inertial_parameters[:-10])
+
+
+def test_the_live_pipelines_samples_give_the_payload_of_a_partly_excited_inertia():
+    # The node's ring: q, the Kalman filter's q̇ (noisier than the offline estimator's) and
+    # the efforts. Its inertia errors are above the limit, and a point mass fitted instead
+    # of the 10 parameters took what the inertia does into the mass: -1.8 %, 3 mm.
+    load = Link(3.0, [-0.04, 0.02, 0.12], np.diag([0.01, 0.012, 0.006]))
+    run = truth.simulate('ur5', 6.0, continuous=True, payload=load)
+    sensors = truth.measure(run, 'noisy', seed=3)
+    effort = run.torque[sensors.rows] * (
+        1 + 0.01 * np.random.default_rng(11).standard_normal(sensors.q.shape))
+    model = truth.package_model('ur5')
+    pipeline = LivePipeline(model, estimator='kalman',
+                            external=ExternalTorqueStage(model, 'total'))
+    ring = RecentSamples(6, 5.0)
+    for k, stamp in enumerate(sensors.stamp_ns):
+        result = pipeline.process(int(stamp), run.joint_names, sensors.q[k].tolist(),
+                                  sensors.qd[k].tolist(), effort[k].tolist())
+        if result.__class__ is LiveSample:
+            ring.append(int(stamp), result.q, result.qd, result.effort)
+    fit = identify_payload(model, *ring.latest())
+    assert fit.mass == pytest.approx(load.mass, rel=0.005), fit.describe()
+    assert np.linalg.norm(fit.com - load.com) < 1e-3, fit.describe()
 
 
 def test_identify_payload_refuses_a_bag_without_efforts_or_motion(tmp_path, capsys):

@@ -15,8 +15,9 @@ averaged over windows of ``window`` s (:mod:`.windows`: the inertia term as
 B̄·Δq̇, no q̈), the model evaluated on a grid of ``step`` s within each
 window and the measured effort and friction sample by sample.  Each joint's
 rows are weighted by the inverse RMS of its residual (a first, unweighted
-fit), and the standard errors are σ̂²(AᵀA)⁻¹ of the weighted windows (their
-residuals are close to independent, as the friction fit's).
+fit), and the standard errors come from the covariance σ̂²(AᵀA)⁻¹ of the
+weighted windows (their residuals are close to independent, as the friction
+fit's).
 
 What a motion determines (:func:`fit_payload`): a static pose gives the mass
 and m·c perpendicular to gravity only; poses of several orientations give
@@ -63,7 +64,7 @@ WINDOW = 0.05
 STEP = 0.005
 #: Largest standard error of a determined mass, relative to the mass (and at least MASS_FLOOR).
 MASS_ERROR = 0.01
-#: [kg] the smallest standard error of the mass taken as determined.
+#: [kg] a mass whose standard error is at most this is determined, however small it is.
 MASS_FLOOR = 0.005
 #: [m] largest standard error of a determined coordinate of the centre of mass.
 COM_ERROR = 0.003
