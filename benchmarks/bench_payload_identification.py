@@ -52,7 +52,7 @@ sys.path[:0] = [str(ROOT), str(ROOT / 'test')]
 from bag_tools import joint_state, serialize, write_bag  # noqa: E402
 import mujoco_truth as truth  # noqa: E402
 from prr_dynamics_ros.core.effort.external import ExternalTorqueStage  # noqa: E402
-from prr_dynamics_ros.core.identification.payload import identify_payload, warm_up  # noqa
+from prr_dynamics_ros.core.identification.payload import identify_payload  # noqa: E402
 from prr_dynamics_ros.core.live import LivePipeline, LiveSample, RecentSamples  # noqa: E402
 from prr_dynamics_ros.core.robot.chain import Link  # noqa: E402
 from prr_dynamics_ros.tools import identify_payload as tool  # noqa: E402
@@ -118,8 +118,7 @@ def live(robot: str, run, sensors, effort, load: Link) -> dict:
                                   effort[k].tolist())
         if result.__class__ is LiveSample:
             ring.append(stamp, result.q, result.qd, result.effort)
-    model.kernels.library('identification')   # loaded before, as the service does,
-    warm_up()                                  # and the solvers imported
+    model.kernels.library('identification')   # loaded before, as the service does
     times, fit = [], None
     for _ in range(5):
         start = time.perf_counter()

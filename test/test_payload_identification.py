@@ -152,6 +152,22 @@ def test_a_slow_motion_gives_a_point_mass_and_says_the_inertia_is_not_determined
     np.testing.assert_allclose(fit.com, LOAD.com, atol=2e-3)
 
 
+def test_inertia_columns_that_mimic_the_others_give_the_point_mass_fit():
+    # columns 4-9 (the inertia) almost combinations of 0-3 (mass, first moment): the 10
+    # parameters do not determine the mass, the 4 of a point mass do
+    rng = np.random.default_rng(8)
+    first = rng.standard_normal((400, 6, 4))
+    y = np.concatenate([first, first @ rng.standard_normal((4, 6))
+                        + 1e-6 * rng.standard_normal((400, 6, 6))], axis=2)
+    point = Link(1.5, [0.05, -0.02, 0.1], np.zeros((3, 3)))
+    target = y @ inertial.link_parameters(point) + 1e-3 * rng.standard_normal((400, 6))
+    fit = fit_payload(PayloadEquations(y, target, 4000))
+    assert fit.fitted == 'point mass' and 'a point mass, its mass and centre' in fit.note
+    assert fit.mass == pytest.approx(1.5, rel=1e-3)
+    np.testing.assert_allclose(fit.com, point.com, atol=1e-3)
+    assert np.all(fit.com_error < 1e-3) and fit.mass_error < 1e-3
+
+
 def test_a_static_pose_is_refused_naming_what_it_does_not_determine(ur5):
     t = np.arange(5000) * 1e-3
     q = np.tile([0.1, -1.0, 1.5, -1.0, 1.2, 0.5], (len(t), 1))

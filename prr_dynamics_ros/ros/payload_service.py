@@ -14,14 +14,15 @@ callback of ``ros2 param set``, then the swap of the model between two
 samples, as any runtime change.  The response says what was fitted (and
 what the motion did not determine); it refuses (success false) with the
 reason when efforts are ignored, when no samples with efforts came, when
-the motion does not determine the mass and centre of mass, or when the
-identification kernels of the robot are still being compiled (they are
-compiled, or loaded from the cache, in a thread when the node starts).
+the motion does not determine the mass and centre of mass, or while the
+identification kernels of the robot are being compiled (in a thread, at the
+first request, when they are not in the cache).
 
 The fit runs in the service callback, in the executor's thread, which holds
-the samples meanwhile (they queue in the subscription's history): about
-15-30 ms for 10 s at 1 kHz of a 7-joint arm (benchmarks/
-bench_payload_identification.py; the model is evaluated on a 5 ms grid).
+the samples meanwhile (they queue in the subscription's history): 15-40 ms
+for 10 s at 1 kHz of a 6- or 7-joint arm on a busy 2-core machine
+(benchmarks/bench_payload_identification.py; the model is evaluated on a
+5 ms grid, the fit is 10×10).
 Neither executor answers a service later: rclpy's EventsExecutor passes a
 coroutine callback's coroutine to ``send_response`` (a TypeError), and
 SingleThreadedExecutor runs a pending coroutine again and again without
@@ -41,7 +42,7 @@ from std_srvs.srv import Trigger
 from ..core.codegen.compiled import compiler_command
 from ..core.dynamics.kernels import structure_identity, structure_kernels
 from ..core.errors import IdentificationError
-from ..core.identification.payload import identify_payload, warm_up
+from ..core.identification.payload import identify_payload
 from ..core.live import LiveSample, RecentSamples
 from ..core.model import RobotModel
 
@@ -59,8 +60,6 @@ class PayloadService:
         self.samples = None if stage is None else RecentSamples(node.model.dof, window)
         self._kernels: dict[bytes, str] = {}
         self.service = node.create_service(Trigger, SERVICE, self._on_request)
-        if self.samples is not None:
-            self._kernel_state(node.model)
 
     def record(self, stamp_ns: int, sample: LiveSample) -> None:
         """Keep one sample that carried efforts (called by the node for each)."""
@@ -75,35 +74,39 @@ class PayloadService:
         """
         Return ``ready``, ``compiling`` or ``failed`` for the regressor of ``model``'s structure.
 
-        The first look starts, in a thread, the compilation (or the load from
-        the cache) of a kernel set of its own, so that the executor thread,
-        which uses the dynamics kernels, never waits for it, and the solvers'
-        imports (:func:`warm_up`).  No compiler: the numpy kernels, ready.
+        At the first request for a structure: its identification kernels are
+        loaded when in the cache (ms); else their compilation (about 15 s)
+        starts in a thread, of a kernel set of its own, so that the executor
+        thread, which uses the dynamics kernels, never waits for it.  Nothing
+        is compiled for a node that is never asked.  No compiler: the numpy
+        kernels, ready.
         """
         key = structure_identity(model.chain)
         state = self._kernels.get(key)
-        if state is None:
-            self._kernels[key] = state = 'compiling'
-            compiler = not isinstance(compiler_command(), str)
+        if state is not None:
+            return state
+        try:
+            cached = isinstance(compiler_command(), str) or structure_kernels(
+                model.chain, compiled=True, build=False).library('identification') is not None
+        except RuntimeError:    # an untrusted cache: the compilation says so, and fails
+            cached = False
+        if cached:
+            model.kernels.library('identification')     # from the cache, or the numpy kernels
+            self._kernels[key] = 'ready'
+            return 'ready'
+        self._kernels[key] = 'compiling'
 
-            def prepare() -> None:
-                built = True
-                try:
-                    if compiler:
-                        built = structure_kernels(model.chain, compiled=True).library(
-                            'identification') is not None
-                        if built:   # the model's own kernels load it from the cache (ms)
-                            model.kernels.library('identification')
-                except Exception:   # noqa: BLE001 - any failure: the numpy kernels
-                    built = False
-                try:
-                    warm_up()
-                except Exception:   # noqa: BLE001 - the request will say what fails
-                    pass
-                self._kernels[key] = 'ready' if built else 'failed'
+        def compile_kernels() -> None:
+            try:
+                built = structure_kernels(model.chain, compiled=True).library(
+                    'identification') is not None
+            except Exception:   # noqa: BLE001 - any failure: the numpy kernels
+                built = False
+            self._kernels[key] = 'ready' if built else 'failed'
 
-            threading.Thread(target=prepare, name='prr_dynamics_payload', daemon=True).start()
-        return state
+        threading.Thread(target=compile_kernels, name='prr_dynamics_payload_kernels',
+                         daemon=True).start()
+        return 'compiling'
 
     def _on_request(self, request: Trigger.Request, response: Trigger.Response
                     ) -> Trigger.Response:

@@ -26,9 +26,10 @@ velocities of the tip.  So the fit is, in order:
 
 1. all 10 parameters, when the standard errors of the mass, the centre of
    mass and the inertia about it are within :data:`MASS_ERROR`,
-   :data:`COM_ERROR` and :data:`INERTIA_ERROR`; a fit that is not
-   physically consistent is replaced by the nearest consistent one (in the
-   fit's own metric: cvxpy, the pseudo-inertia positive semidefinite);
+   :data:`COM_ERROR` and :data:`INERTIA_ERROR`; the inertia about the
+   centre of mass of a fit that is not physically consistent is replaced by
+   the nearest consistent one (its principal moments moved; the mass and
+   centre of mass, determined, kept);
 2. when only the inertia is not determined, the mass and centre of mass of
    that fit with the inertia 0 (a point mass): fitting a point mass instead
    would take the torques of an inertia the motion excites a little into the
@@ -46,7 +47,6 @@ A mass within 3 standard errors of 0 is no payload (a massless result).
 
 from __future__ import annotations
 
-import threading
 from dataclasses import dataclass
 from typing import Any
 
@@ -280,15 +280,6 @@ class _Normal:
         """Return the problem in the unknowns ``keep`` only (the others held at 0)."""
         return _Normal(self.gram[keep, keep], self.b[keep], self.yy, self.rows)
 
-    def root(self) -> tuple[np.ndarray, np.ndarray]:
-        """Return R (P, P) and z (P,) with |A·x − y|² = |R·x − z|² + yᵀy − |z|²."""
-        values, vectors = np.linalg.eigh(self.gram)
-        top = max(float(values.max()), 0.0)
-        kept = values > (RANK_TOLERANCE ** 2) * top
-        root = np.sqrt(np.where(kept, values, 0.0))
-        z = np.where(kept, vectors.T @ self.b / np.where(kept, root, 1.0), 0.0)
-        return root[:, None] * vectors.T, z
-
 
 def _solve(normal: _Normal) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
@@ -322,79 +313,35 @@ def _errors(gradients: np.ndarray, basis: np.ndarray, null: np.ndarray,
     return errors
 
 
-_PROJECTION: dict[str, Any] = {}
-_PROJECTION_LOCK = threading.Lock()
-
-
-def _consistent(r: np.ndarray, z: np.ndarray) -> np.ndarray:
+def _consistent_inertia(central: np.ndarray) -> np.ndarray:
     """
-    Return the physically consistent π nearest in the fit's metric: min |Rπ − z|², J(π) ⪰ 0.
+    Return the consistent inertia about the centre of mass nearest ``central`` (3, 3).
 
-    ``r`` (10, 10), ``z`` (10,): the fit's normal equations in square-root
-    form.  cvxpy (Clarabel), the problem made once per process and reused
-    with new parameter values (a solve of about 10 ms).
+    Its principal axes kept, its principal moments moved (the nearest point,
+    by alternating projections) to at least :data:`INERTIA_FLOOR` and to the
+    triangle inequalities: the inertia of some body, with the positive
+    definite tensor the parameters need.
     """
-    import cvxpy as cp
-
-    with _PROJECTION_LOCK:
-        if not _PROJECTION:
-            x = cp.Variable(inertial.PER_BODY)
-            metric, target = cp.Parameter((10, 10)), cp.Parameter(10)
-            units = np.eye(inertial.PER_BODY)
-            pseudo = sum(x[i] * inertial.pseudo_inertia(units[i])
-                         for i in range(inertial.PER_BODY))
-            _PROJECTION.update(x=x, metric=metric, target=target, problem=cp.Problem(
-                cp.Minimize(cp.sum_squares(metric @ x - target)), [pseudo >> 0]))
-        scale = max(float(np.abs(r).max()), 1e-300)
-        _PROJECTION['metric'].value = r / scale
-        _PROJECTION['target'].value = z / scale
-        problem = _PROJECTION['problem']
-        problem.solve(solver='CLARABEL')
-        if problem.status not in ('optimal', 'optimal_inaccurate'):
-            raise IdentificationError(f'the consistent payload fit failed ({problem.status})')
-        return np.array(_PROJECTION['x'].value, dtype=float)
-
-
-def warm_up() -> None:
-    """
-    Import the solvers and solve the consistent fit's problem once (about a second).
-
-    What a first fit would otherwise pay: the node runs this in a thread at
-    start, so that its first request is as quick as the others.
-    """
-    import scipy.optimize  # noqa: F401 - the point-mass fit's
-
-    _consistent(np.eye(inertial.PER_BODY), inertial.link_parameters(
-        Link(1.0, np.zeros(3), 1e-3 * np.eye(3))))
+    moments, axes = np.linalg.eigh(0.5 * (central + central.T))    # ascending
+    for _ in range(20):
+        moments = np.maximum(moments, INERTIA_FLOOR)
+        excess = moments[2] - moments[0] - moments[1]
+        if excess <= 1e-12 * moments[2]:
+            break
+        moments = moments + excess / 3 * np.array([1.0, 1.0, -1.0])   # the order is kept
+    return (axes * moments) @ axes.T
 
 
 def _definite(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Return the centre of mass, the inertia about it (moments ≥ INERTIA_FLOOR) and its π."""
+    """Return the centre of mass, the consistent inertia about it and their π."""
     com, central = _com_and_inertia(p)
-    moments, axes = np.linalg.eigh(0.5 * (central + central.T))
-    central = (axes * np.maximum(moments, INERTIA_FLOOR)) @ axes.T
+    central = _consistent_inertia(central)
     return com, central, inertial.link_parameters(Link(p[0], com, central))
 
 
 def _point_mass(p: np.ndarray) -> np.ndarray:
     """Return π (10,) of a point mass from [m, cx, cy, cz]."""
     return inertial.link_parameters(Link(p[0], p[1:4], np.zeros((3, 3))))
-
-
-def _point_mass_jacobian(p: np.ndarray) -> np.ndarray:
-    """Return ∂π/∂[m, cx, cy, cz] (10, 4) of a point mass."""
-    m, c = p[0], p[1:4]
-    jacobian = np.zeros((10, 4))
-    jacobian[:, 0] = _point_mass(np.array([1.0, *c]))
-    for k in range(3):
-        step = np.zeros(3)
-        step[k] = 1.0
-        # I_O = m(|c|² 1 − c cᵀ): derivative by c_k
-        d = 2 * c[k] * np.eye(3) - np.outer(step, c) - np.outer(c, step)
-        jacobian[1 + k, 1 + k] = m
-        jacobian[4:, 1 + k] = m * np.array([d[0, 0], d[0, 1], d[1, 1], d[0, 2], d[1, 2],
-                                            d[2, 2]])
-    return jacobian
 
 
 def _residuals(equations: PayloadEquations, p: np.ndarray) -> np.ndarray:
@@ -466,12 +413,12 @@ def fit_payload(equations: PayloadEquations) -> PayloadFit:
         inertia_error = _errors(inertia_gradient, basis, null, variance)
         if np.all(com_error <= COM_ERROR):
             if np.all(inertia_error <= INERTIA_ERROR):
-                p, note = solution, ''
-                if inertial.inconsistency(p) is not None:
-                    p = _consistent(*w.root())
-                    note = ('the least-squares fit was not physically consistent: this is '
-                            'the nearest consistent payload')
-                return _fit(equations, p, mass_error, com_error, inertia_error, 'full', note)
+                note = ''
+                if inertial.inconsistency(solution) is not None:
+                    note = ('the least-squares fit was not physically consistent: its inertia '
+                            'about the centre of mass is the nearest consistent one')
+                return _fit(equations, solution, mass_error, com_error, inertia_error, 'full',
+                            note)
             # the mass and centre of mass of the 10-parameter fit: a point-mass fit would
             # take what the inertia does to the torques, partly excited, into them
             return _fit(equations, _point_mass(np.array([mass, *(solution[1:4] / mass)])),
@@ -489,29 +436,26 @@ def _point_mass_fit(equations: PayloadEquations, w: _Normal, linear: np.ndarray
     Fit [m, c] of a point mass, the 10-parameter fit not determining them; else refuse.
 
     For motions that barely excite the inertia (slow ones): its columns
-    dropped, the mass and centre of mass may be determined.
+    dropped, the mass and centre of mass may be determined.  The point mass's
+    own inertia about the tip frame origin, m(|c|²·1 − c·cᵀ), is held from
+    one linear fit of [m, m·c] to the next until they agree (a fixed point,
+    quick where the inertia's columns are barely excited).
     """
-    import scipy.optimize   # here: the node imports this module at start
-
-    start, _, _ = _solve(w.columns(slice(0, 4)))
-    if start[0] > 0:
-        start = np.array([start[0], *(start[1:4] / start[0])])
-    else:
-        start = np.array([max(float(linear[0]), 1e-3), 0.0, 0.0, 0.0])
-    r, z = w.root()     # 10 residuals instead of one per window and joint
-
-    def residual(p: np.ndarray) -> np.ndarray:
-        return r @ _point_mass(p) - z
-
-    def jacobian(p: np.ndarray) -> np.ndarray:
-        return r @ _point_mass_jacobian(p)
-
-    p = scipy.optimize.least_squares(residual, start, jac=jacobian, method='lm').x
-    variance = w.squares(_point_mass(p)) / max(w.rows - 4, 1)
-    slope = jacobian(p)
-    _, basis, null = _solve(_Normal(slope.T @ slope, np.zeros(4), 0.0, w.rows))
-    errors = _errors(np.eye(4), basis, null, variance)
-    mass, mass_error, com_error = float(p[0]), float(errors[0]), errors[1:4]
+    columns = slice(0, 4)
+    four = w.columns(columns)
+    coupling = w.gram[columns, 4:]
+    x = np.array([float(linear[0]), 0.0, 0.0, 0.0])
+    basis = null = np.zeros((4, 0))
+    for _ in range(50):
+        held = _point_mass(np.array([x[0], *(x[1:4] / x[0])]))[4:] if x[0] > 0 else np.zeros(6)
+        previous = x
+        x, basis, null = _solve(_Normal(four.gram, four.b - coupling @ held, w.yy, w.rows))
+        if not x[0] > 0 or np.allclose(x, previous, rtol=1e-10, atol=1e-12):
+            break
+    mass = float(x[0])
+    p = _point_mass(np.array([mass, *(x[1:4] / mass)])) if mass > 0 else np.zeros(10)
+    variance = w.squares(p) / max(w.rows - 4, 1)
+    mass_error = float(_errors(np.eye(4)[:1], basis, null, variance)[0])
     verdict = _mass_verdict(mass, mass_error)
     if verdict == 'negative':
         raise _refuse_negative(mass, mass_error)
@@ -519,6 +463,8 @@ def _point_mass_fit(equations: PayloadEquations, w: _Normal, linear: np.ndarray
         return _fit(equations, np.zeros(inertial.PER_BODY), mass_error, np.full(3, np.nan),
                     np.full(6, np.nan), 'none', f'the fitted mass {mass:.3g} ± '
                     f'{mass_error:.2g} kg is within 3 standard errors of 0')
+    com_error = (_errors(_central_gradients(p)[0][:, columns], basis, null, variance)
+                 if mass > 0 else np.full(3, np.inf))
     mass_ok, com_ok = verdict == 'positive', com_error <= COM_ERROR
     if not (mass_ok and com_ok.all()):
         limits = (f'standard errors: mass {mass_error:.2g} kg (limit '
@@ -528,9 +474,9 @@ def _point_mass_fit(equations: PayloadEquations, w: _Normal, linear: np.ndarray
             f'the motion does not determine {_undetermined(mass_ok, com_ok)} of the payload, '
             f'nor its inertia ({limits}): move the tip through several orientations, with '
             f'accelerations')
-    return _fit(equations, _point_mass(p), mass_error, com_error, np.full(6, np.nan),
-                'point mass', 'the motion does not determine the inertia: a point mass, its '
-                              'mass and centre of mass fitted')
+    return _fit(equations, p, mass_error, com_error, np.full(6, np.nan), 'point mass',
+                'the motion does not determine the inertia: a point mass, its mass and centre '
+                'of mass fitted')
 
 
 def _fit(equations: PayloadEquations, p: np.ndarray, mass_error: float,
