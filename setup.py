@@ -35,6 +35,7 @@ setup(
             'identify_friction = prr_dynamics_ros.entry:identify_friction',
             'identify_dynamics = prr_dynamics_ros.entry:identify_dynamics',
             'excitation_trajectory = prr_dynamics_ros.entry:excitation_trajectory',
+            'identify_payload = prr_dynamics_ros.entry:identify_payload',
         ],
     },
 )

@@ -85,6 +85,7 @@ plot_dynamics = _entry('prr_dynamics_ros.tools.plot_dynamics', 'plot_dynamics')
 compare_effort = _entry('prr_dynamics_ros.tools.compare_effort', 'compare_effort')
 identify_friction = _entry('prr_dynamics_ros.tools.identify_friction', 'identify_friction')
 identify_dynamics = _entry('prr_dynamics_ros.tools.identify_dynamics', 'identify_dynamics')
+identify_payload = _entry('prr_dynamics_ros.tools.identify_payload', 'identify_payload')
 dynamics_table = _entry('prr_dynamics_ros.tools.dynamics_table', 'dynamics_table')
 symbolic = _entry('prr_dynamics_ros.tools.symbolic', 'symbolic')
 excitation_trajectory = _entry('prr_dynamics_ros.tools.excitation_trajectory',

@@ -31,3 +31,7 @@ class UntrustedCacheError(RuntimeError):
 
 class ExcitationError(ValueError):
     """No excitation trajectory within the given bounds determines every base parameter."""
+
+
+class IdentificationError(ValueError):
+    """A recording that cannot identify what was asked of it: the reason in words."""
