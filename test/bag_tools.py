@@ -230,3 +230,45 @@ def check_mcap_indexes(path: Path) -> int:
         assert indexed == messages
         total += len(messages)
     return total
+
+
+def complete_mcap_messages(path: Path) -> dict[str, list[int]]:
+    """
+    Log times of the complete message records of an mcap file, by topic, in file order.
+
+    What a stream read of the bytes finds, whether the file was closed or
+    cut short: message records at the top level and in uncompressed chunks,
+    also the complete ones at the start of a chunk that is cut short.  Stops
+    at the data end record (the summary follows it).  Written from the mcap
+    specification, independent of the package's reader.
+    """
+    data = path.read_bytes()
+    assert data[:8] == b'\x89MCAP0\r\n'
+    topics: dict[int, str] = {}
+    found: list[tuple[int, int]] = []
+
+    def walk(pos: int, end: int) -> bool:
+        while pos + 9 <= end:
+            opcode, length = struct.unpack_from('<BQ', data, pos)
+            body, stop = pos + 9, pos + 9 + length
+            if opcode == 0x06 and body + 40 <= end:   # a chunk: its records, as far as present
+                raw_size, = struct.unpack_from('<Q', data, body + 16)
+                assert struct.unpack_from('<I', data, body + 28)[0] == 0   # no compression
+                records = body + 40
+                walk(records, min(records + raw_size, end))
+            elif stop > end or opcode == 0x0F:
+                return False
+            elif opcode == 0x04:
+                channel, _, size = struct.unpack_from('<HHI', data, body)
+                topics[channel] = data[body + 8:body + 8 + size].decode()
+            elif opcode == 0x05:
+                channel, _, log_time = struct.unpack_from('<HIQ', data, body)
+                found.append((channel, log_time))
+            pos = stop
+        return True
+
+    walk(8, len(data))
+    by_topic: dict[str, list[int]] = {}
+    for channel, log_time in found:
+        by_topic.setdefault(topics[channel], []).append(log_time)
+    return by_topic

@@ -1,0 +1,125 @@
+"""
+The node's recording when the node dies or the disk fills: what stays readable, and the node.
+
+The installed node records while the installed ``trajectory_publisher`` (or
+the test) publishes; it is then killed with SIGKILL, as the OOM killer does,
+or its bag hits a file size limit (``RLIMIT_FSIZE``: the kernel refuses the
+write with EFBIG, as a full disk does with ENOSPC).  The bags are read with
+the installed ``process_bag`` and counted against an independent scan of the
+file's bytes (:func:`bag_tools.complete_mcap_messages`).
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import time
+from pathlib import Path
+
+from bag_tools import complete_mcap_messages, read_bag
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from node_harness import joint_state, Peer, Process, run, sample, start_node
+import pytest
+from rclpy.qos import QoSProfile
+
+NAMES = ['joint1', 'joint2', 'joint3']
+#: Runs a program with a file size limit (bytes, argv[1]) and SIGXFSZ ignored, so that a
+#: write past the limit fails with EFBIG instead of killing the process.
+FILE_SIZE_LIMIT = '''
+import os, resource, signal, sys
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+limit = int(sys.argv[1])
+resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+os.execv(sys.argv[2], sys.argv[2:])
+'''
+
+
+def _wait_for(condition, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f'timed out after {timeout} s waiting for {what}')
+        time.sleep(0.05)
+
+
+def _mcap(bag: Path) -> Path:
+    (mcap,) = bag.glob('*.mcap')
+    return mcap
+
+
+def test_sigkilled_recording_is_read_by_process_bag(colcon_install, processes, tmp_path):
+    """The issue's case: the node killed after about 4 s; process_bag computes ≥ 90 %."""
+    bag = tmp_path / 'killed'
+    node = start_node(colcon_install, processes, tmp_path, '-p', f'record_bag:={bag}')
+    publisher = Process(colcon_install, 'trajectory_publisher',
+                        ['--ros-args', '-p', 'wait_for_subscribers:=1'], tmp_path / 'pub.log')
+    processes.append(publisher)
+    _wait_for(lambda: 'publishing' in publisher.output(), 60, 'the publisher to start')
+    time.sleep(4.0)
+    node.popen.send_signal(signal.SIGKILL)
+    assert node.wait() == -signal.SIGKILL
+    assert publisher.stop() == 0
+    complete = complete_mcap_messages(_mcap(bag))['/joint_states']
+    assert len(complete) > 1000
+    output = tmp_path / 'offline'
+    result = run(colcon_install, 'process_bag', [str(bag), str(output)], timeout=120)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert 'Traceback' not in result.stderr
+    computed = len(read_bag(output)['/inverse_dynamics/torque'])
+    assert computed >= 0.9 * len(complete), (computed, len(complete))
+
+
+def _limited_node(colcon_install, processes: list, log_dir: Path, limit: int, *ros_args: str
+                  ) -> Process:
+    """Start the installed node with files limited to ``limit`` bytes (SIGXFSZ ignored)."""
+    node = Process(colcon_install, sys.executable,
+                   ['-c', FILE_SIZE_LIMIT, str(limit),
+                    str(colcon_install.executable('inverse_dynamics_node')), '--ros-args',
+                    *ros_args], log_dir / 'node.log')
+    processes.append(node)
+    return node
+
+
+def _statuses(peer: Peer, received: list, timeout: float = 10.0) -> dict:
+    count = len(received)
+    peer.spin_until(lambda: len(received) > count, timeout, 'a /diagnostics message')
+    return {status.name: status for status in received[-1].status}
+
+
+@pytest.mark.parametrize('storage', ['mcap'])
+def test_write_failure_stops_the_recording_not_the_node(colcon_install, context, processes,
+                                                        peers, tmp_path, storage):
+    """The bag hits the file size limit: one ERROR, /diagnostics ERROR, outputs go on."""
+    bag = tmp_path / 'full'
+    node = _limited_node(colcon_install, processes, tmp_path, 2_000_000,
+                         '-p', f'record_bag:={bag}', '-p', f'record_storage:={storage}')
+    peer = Peer(context, 'joint_states', '/inverse_dynamics')
+    peers.append(peer)
+    received: list[DiagnosticArray] = []
+    peer.node.create_subscription(DiagnosticArray, '/diagnostics', received.append,
+                                  QoSProfile(depth=10))
+    peer.wait_connected()
+    k0 = peer.prime(NAMES, 0)
+    ks = list(range(k0, k0 + 4000))   # about 4 MB recorded: the limit is hit on the way
+    peer.send([joint_state(sample(k)[0], NAMES, sample(k)[1], sample(k)[2]) for k in ks],
+              [sample(k)[0] for k in ks])
+    errors = [line for line in node.output().splitlines() if '[ERROR]' in line]
+    assert len(errors) == 1, node.output()
+    assert str(bag) in errors[0] and 'File too large' in errors[0], errors[0]
+    status = _statuses(peer, received)['inverse_dynamics: recording']
+    assert status.level == DiagnosticStatus.ERROR and 'File too large' in status.message
+    # still publishing after the failure: a sample sent now comes out
+    later = ks[-1] + 1
+    peer.send([joint_state(sample(later)[0], NAMES, sample(later)[1], sample(later)[2])],
+              [sample(later)[0]])
+    assert node.stop() == 0
+    output = node.output()
+    assert 'Traceback' not in output and 'FATAL' not in output, output
+    assert len([line for line in output.splitlines() if '[ERROR]' in line]) == 1, output
+    complete = complete_mcap_messages(_mcap(bag))['/joint_states']
+    assert len(complete) > 1000
+    offline = tmp_path / 'offline'
+    result = run(colcon_install, 'process_bag', [str(bag), str(offline)], timeout=120)
+    assert result.returncode == 0, result.stdout + result.stderr
+    computed = len(read_bag(offline)['/inverse_dynamics/torque'])
+    assert computed >= 0.9 * len(complete), (computed, len(complete))
