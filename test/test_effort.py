@@ -389,3 +389,26 @@ def test_effort_tools_bad_input(model, pushed, tmp_path, capsys):
                  np.zeros((50, 6)), np.ones((50, 6)))
     assert identify_friction.main([str(still), '--urdf', str(UR5)]) == 1
     assert 'cannot identify friction' in capsys.readouterr().err
+
+
+def _cut(bag, keep: float = 0.8):
+    """Leave ``bag`` as a killed recorder does: no metadata.yaml, its mcap cut short."""
+    (bag / 'metadata.yaml').unlink()
+    (mcap,) = bag.glob('*.mcap')
+    data = mcap.read_bytes()
+    mcap.write_bytes(data[:int(len(data) * keep)])
+    return bag
+
+
+def test_effort_tools_read_a_recording_that_was_cut_short(model, pushed, rubbing, tmp_path,
+                                                          capsys):
+    """compare_effort and identify_friction read up to the last complete record, saying so."""
+    _, (stamps, q, qd, effort) = pushed
+    bag = _cut(_bag(tmp_path / 'pushed', model, stamps, q, qd, effort))
+    assert compare_effort.main([str(bag), '--urdf', str(UR5)]) == 0
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line.startswith('compare_effort: warning: recovered ') and 'no metadata' in line
+    bag = _cut(_bag(tmp_path / 'rubbing', model, *rubbing), 0.9)
+    assert identify_friction.main([str(bag), '--urdf', str(UR5)]) == 0
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line.startswith('identify_friction: warning: recovered ')

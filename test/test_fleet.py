@@ -83,7 +83,8 @@ def inputs(tmp_path_factory):
     Return the input root: 8 bags in two directories, one of them truncated.
 
     a/run0..run3: mcap bags of different lengths; b/run4: sqlite3; b/run5.mcap:
-    a bare mcap file; b/run6.bag: ROS 1; b/bad: an mcap bag cut in half.
+    a bare mcap file; b/run6.bag: ROS 1; b/bad: an mcap bag cut inside its header (one cut
+    in half is read up to its last complete record: test_recovery.py).
     """
     root = tmp_path_factory.mktemp('inputs')
     (root / 'a').mkdir()
@@ -100,7 +101,7 @@ def inputs(tmp_path_factory):
     _ros1_bag(root / 'b' / 'run6.bag', 0.15)
     shutil.copytree(root / 'a' / 'run0', root / 'b' / 'bad')
     data = root / 'b' / 'bad' / 'run0.mcap'
-    data.write_bytes(data.read_bytes()[:len(data.read_bytes()) // 2])
+    data.write_bytes(data.read_bytes()[:20])
     return root
 
 

@@ -347,12 +347,12 @@ def _bad_case(name: str, tmp_path: Path, good: dict[str, Path]) -> tuple[list, P
     elif name == 'garbage mcap':
         source = tmp_path / 'input.mcap'
         source.write_bytes(os.urandom(4096))
-    elif name in ('truncated mcap', 'corrupt mcap chunk'):
+    elif name in ('mcap cut inside its header', 'corrupt mcap chunk'):
         shutil.copytree(good['mcap'], source)
         data = source / 'mcap.mcap'
         raw = bytearray(data.read_bytes())
-        if name == 'truncated mcap':
-            raw = raw[:len(raw) // 2]
+        if name == 'mcap cut inside its header':   # cut in half, it is read: test_recovery.py
+            raw = raw[:20]
         else:   # overwrite message records in the middle of the first chunk
             chunk = 8 + 9 + int.from_bytes(raw[9:17], 'little')
             assert raw[chunk] == 0x06
@@ -395,7 +395,7 @@ BAD_CASES = {
     'missing input': (1, 'does not exist'),
     'not a bag': (1, 'cannot read bag'),
     'garbage mcap': (1, 'cannot read bag'),
-    'truncated mcap': (1, 'cannot read bag'),
+    'mcap cut inside its header': (1, 'cannot read bag'),
     'corrupt mcap chunk': (1, 'cannot read bag'),
     'truncated sqlite3': (1, 'cannot read bag'),
     'topic absent': (1, "topics there: /joint_states (sensor_msgs/msg/JointState)"),

@@ -21,21 +21,23 @@ import struct
 from dataclasses import dataclass
 from itertools import islice
 from pathlib import Path
-from typing import Any, Iterator, Mapping, Sequence
+from typing import Any, Callable, Iterator, Mapping, Sequence
 
 import numpy as np
+import yaml
 from rosbags.highlevel import AnyReader
 from rosbags.interfaces import ConnectionExtRosbag2
 from rosbags.serde import SerdeError
 
-from . import codecs, rosbags_fast
+from . import codecs, mcap_recovery, rosbags_fast
 from .bag_writer import BagWriter, jazzy_typestore, message_definition, RecordingError, STORAGES
 from ..schema import (COLLISION, Drop, effort_types, INPUT_QOS_DEPTH, JOINT_STATE_TYPE,
                       MASS_MATRIX_DIMS, OFFLINE_EFFORT_OUTPUTS, OUTPUT_NAMESPACE,
                       OUTPUT_QOS_DEPTH, output_topic, output_types)
 
 __all__ = ['BagError', 'DynamicsBagWriter', 'JointStateBag', 'JointStateDecoder', 'JointStates',
-           'STORAGES', 'check_topic', 'io_path', 'open_reader', 'prepare_writing', 'read_chunks']
+           'Recovery', 'STORAGES', 'check_topic', 'io_path', 'open_reader', 'prepare_writing',
+           'read_chunks']
 
 _NS = 1_000_000_000
 
@@ -261,26 +263,132 @@ def _describe(error: BaseException) -> str:
     return f'{type(error).__name__}: {text}' if text else type(error).__name__
 
 
-def open_reader(path: Path) -> AnyReader:
+@dataclass(frozen=True)
+class Recovery:
     """
-    Open a bag with rosbags (opened reader) or raise :class:`BagError` saying why not.
+    How a recording that was not closed was read: what it lacks, what was read, where it stopped.
+
+    ``lacks`` names what is missing (``metadata.yaml``, the mcap summary);
+    ``messages`` were read from ``storage`` up to ``stopped`` (in words);
+    ``last_ns`` is the latest log time among them [ns].
+    """
+
+    path: Path
+    storage: Path
+    lacks: tuple[str, ...]
+    messages: int
+    stopped: str
+    last_ns: int | None
+
+    def line(self) -> str:
+        """One line: the bag was incomplete, how many messages were recovered, where it stopped."""
+        last = '' if self.last_ns is None else \
+            f'; the last at log time {self.last_ns // _NS}.{self.last_ns % _NS:09d} s'
+        return (f'recovered {self.messages} messages of the incomplete bag {str(self.path)!r} '
+                f'({", ".join(self.lacks)}): read {self.storage.name} {self.stopped}{last}')
+
+
+def _any_reader(path: Any) -> AnyReader:
+    """
+    Open a path (a bag, a storage file, or a recovered view) with rosbags' AnyReader.
 
     Its message types come from the bag's own definitions; a bag without them
     (an older rosbag2 format) is opened again with Jazzy's type store, whose
     import costs about 60 ms, so only then.
     """
-    if not path.exists():
-        raise BagError(f'input bag {str(path)!r} does not exist')
     try:
         reader = AnyReader([path])   # the types of the bag's own message definitions
         reader.open()
     except Exception:   # noqa: BLE001 - e.g. no definitions in it: once more, with Jazzy's
-        try:
-            reader = AnyReader([path], default_typestore=jazzy_typestore())
-            reader.open()
-        except Exception as error:   # rosbags raises many kinds for a bad bag
-            raise BagError(f'cannot read bag {str(path)!r}: {_describe(error)}') from None
+        reader = AnyReader([path], default_typestore=jazzy_typestore())
+        reader.open()
     return reader
+
+
+def _storage_files(path: Path) -> list[Path]:
+    """Return the storage files of bag directory ``path``: its metadata's, else .mcap, .db3."""
+    try:
+        info = yaml.safe_load((path / 'metadata.yaml').read_text(encoding='utf-8'))
+        files = [path / Path(name).name
+                 for name in info['rosbag2_bagfile_information']['relative_file_paths']]
+    except (OSError, yaml.YAMLError, KeyError, TypeError):
+        files = sorted(path.glob('*.mcap')) + sorted(path.glob('*.db3'))
+    return [file for file in files if file.is_file()]
+
+
+def _recover(path: Path, failure: str) -> tuple[AnyReader, Recovery] | None:
+    """
+    Open a bag that rosbags cannot open as it is, from its storage file; ``None`` if none.
+
+    A directory without (usable) ``metadata.yaml`` is read from its one
+    storage file; an mcap file without summary or footer up to its last
+    complete record (:mod:`.mcap_recovery`).  Raises :class:`BagError` when
+    the storage file cannot be read either, or there are several.
+    """
+    lacks: list[str] = []
+    storage = path
+    if path.is_dir():
+        metadata = (path / 'metadata.yaml').is_file()
+        if not metadata:
+            lacks.append('no metadata.yaml')
+        files = _storage_files(path)
+        if not files:
+            return None
+        if len(files) > 1:
+            raise BagError(f'cannot read bag {str(path)!r}: {failure}; it holds '
+                           f'{len(files)} storage files, which cannot be recovered as one '
+                           f'(give one of them: {", ".join(f.name for f in files)})')
+        storage, = files
+        try:
+            reader = _any_reader(storage)
+        except Exception as error:   # rosbags raises many kinds for a bad file
+            if storage.suffix != '.mcap':
+                raise BagError(f'cannot read bag {str(path)!r}: {_describe(error)}') from None
+        else:
+            if metadata:
+                lacks.append(f'metadata.yaml unusable: {failure}')
+            stopped = ('as its last commit left it' if storage.suffix == '.db3'
+                       else 'whole (it is complete)')
+            return reader, Recovery(path, storage, tuple(lacks), reader.message_count,
+                                    stopped, reader.end_time - 1 if reader.message_count
+                                    else None)
+    if storage.suffix != '.mcap':
+        return None
+    try:
+        found = mcap_recovery.scan(storage)
+    except (OSError, ValueError) as error:
+        raise BagError(f'cannot read bag {str(path)!r}: {failure}; '
+                       f'{_describe(error)}') from None
+    lacks.append(f'{storage.name} has no summary or footer' if not found.closed
+                 else f'{storage.name} has an unreadable summary')
+    where = found.where()
+    try:
+        reader = _any_reader(found.path_view())
+    except Exception as error:   # the complete records are not a readable bag either
+        raise BagError(f'cannot read bag {str(path)!r}: {failure}; its complete records '
+                       f'{where}: {_describe(error)}') from None
+    return reader, Recovery(path, storage, tuple(lacks), found.messages, where, found.last_ns)
+
+
+def open_reader(path: Path) -> tuple[AnyReader, Recovery | None]:
+    """
+    Open a bag with rosbags; return the opened reader, and how it was recovered (or ``None``).
+
+    A recording that was not closed (no ``metadata.yaml``, an mcap file
+    without summary or cut short) is read up to its last complete record
+    (:func:`_recover`).  Anything else unreadable raises :class:`BagError`
+    saying why.
+    """
+    if not path.exists():
+        raise BagError(f'input bag {str(path)!r} does not exist')
+    try:
+        return _any_reader(path), None
+    except Exception as error:   # rosbags raises many kinds for a bad bag
+        failure = _describe(error)
+    recovered = _recover(path, failure)
+    if recovered is None:
+        raise BagError(f'cannot read bag {str(path)!r}: {failure}')
+    return recovered
 
 
 def check_topic(reader: AnyReader, path: Path, topic: str, msgtype: str = JOINT_STATE_TYPE
@@ -318,16 +426,23 @@ class JointStateBag:
 
     Raises :class:`BagError` (missing, unreadable, topic absent, wrong type)
     with a message naming the bag, and, for an absent topic, listing the
-    topics it holds.  ``fast``: read indexed mcap files through
-    :mod:`.rosbags_fast` when it is available (``None`` or ``True``).  Use
-    as a context manager.
+    topics it holds.  A recording that was not closed is read up to its
+    last complete record (:func:`open_reader`); ``report`` then receives
+    the line saying so (:meth:`Recovery.line`).  ``fast``: read indexed
+    mcap files through :mod:`.rosbags_fast` when it is available (``None``
+    or ``True``).  Use as a context manager.
     """
 
-    def __init__(self, path: str | Path, topic: str, fast: bool | None = None) -> None:
+    def __init__(self, path: str | Path, topic: str, fast: bool | None = None,
+                 report: Callable[[str], None] | None = None) -> None:
         self.path = Path(path)
         self.topic = topic
         self.fast = fast is not False and rosbags_fast.available('mcap')   # mcap chunks
-        self._reader = open_reader(self.path)
+        #: How an incomplete recording was read (``None``: it was complete).
+        self.recovery: Recovery | None
+        self._reader, self.recovery = open_reader(self.path)
+        if self.recovery is not None and report is not None:
+            report(self.recovery.line())
         try:
             info = check_topic(self._reader, self.path, topic)
         except BaseException:

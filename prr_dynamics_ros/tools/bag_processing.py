@@ -76,6 +76,8 @@ class Summary:
     external: int = 0
     #: Collisions flagged (rising edges of the collision flag), with collision thresholds.
     collisions: int | None = None
+    #: How an incomplete recording was read (:meth:`.bags.Recovery.line`; '' if complete).
+    recovered: str = ''
 
     def line(self, output: Path, storage: str) -> str:
         """Return the one-line summary printed at the end."""
@@ -132,7 +134,8 @@ def process(source: str | Path, output: str | Path, model: RobotModel, *,
             collision_filter: float = COLLISION_FILTER,
             collision_duration: float = OFFLINE_COLLISION_DURATION,
             collision_hold: float = COLLISION_HOLD,
-            sinks: Sequence[SampleSink] = ()) -> Summary:
+            sinks: Sequence[SampleSink] = (),
+            report: Callable[[str], None] | None = None) -> Summary:
     """
     Compute the dynamics of ``topic`` in bag ``source`` and write bag ``output``.
 
@@ -154,6 +157,8 @@ def process(source: str | Path, output: str | Path, model: RobotModel, *,
     (:class:`~..core.external.CollisionDetector`, ``collision_filter``,
     ``collision_duration``, ``collision_hold`` [s]; a bad one raises
     ``ValueError``).
+    A recording that was not closed is read up to its last complete
+    record; ``report`` gets the line saying so (and :attr:`Summary.recovered`).
     Raises :class:`BagError` for a bad input or fewer than 3 usable samples.
     """
     began = time.perf_counter()
@@ -162,7 +167,8 @@ def process(source: str | Path, output: str | Path, model: RobotModel, *,
     dof = model.dof
     derivatives = derivative_estimator(model, estimator, max_gap, position_resolution,
                                        velocity_noise)
-    with JointStateBag(source, topic, fast=fast) as bag:
+    with JointStateBag(source, topic, fast=fast, report=report) as bag:
+        summary.recovered = bag.recovery.line() if bag.recovery is not None else ''
         stream = None if effort_kind == 'ignore' else ExternalTorqueStream(
             model, effort_kind, external_method, observer_gain)
         detector = CollisionDetector(collision_thresholds, dof, collision_filter,

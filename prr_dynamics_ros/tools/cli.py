@@ -80,6 +80,13 @@ def robot_from_arguments(args: argparse.Namespace) -> RobotModel:
     return robot if load.mass == 0.0 else RobotModel(with_payload(robot.chain, load))
 
 
+def warner(prog: str) -> Callable[[str], None]:
+    """Return the function that prints ``<prog>: warning: <text>`` on stderr (a recovered bag)."""
+    def warn(text: str) -> None:
+        print(f'{prog}: warning: {text}', file=sys.stderr)
+    return warn
+
+
 def report_error(prog: str, error: Exception) -> int:
     """
     Print ``error`` as the tool's one error line; return its exit code.

@@ -25,7 +25,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .cli import add_robot_arguments, robot_from_arguments, Staged, write_outputs
+from .cli import add_robot_arguments, robot_from_arguments, Staged, warner, write_outputs
 from .effort_data import add_effort_bag_arguments, EffortData, load_effort
 from .bag_processing import add_collision_arguments, collision_options
 from ..core.effort.collision import CollisionDetector
@@ -208,7 +208,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                                      collision['collision_duration'],
                                      collision['collision_hold']) \
             if collision['collision_thresholds'] else None
-        data = load_effort(args.bag, args.topic, model, args.effort_kind)
+        data = load_effort(args.bag, args.topic, model, args.effort_kind,
+                           report=warner(PROG))
         report = compare(data, model, detector)
         print(table(report))
         if args.json is not None:

@@ -15,6 +15,7 @@ import argparse
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -62,7 +63,8 @@ class EffortData:
 
 
 def load_effort(path: str | Path, topic: str, model: RobotModel, effort_kind: str = 'total',
-                drop_repeated: bool = False) -> EffortData:
+                drop_repeated: bool = False, report: Callable[[str], None] | None = None
+                ) -> EffortData:
     """
     Read ``topic`` of bag ``path`` and return its samples with efforts.
 
@@ -72,13 +74,15 @@ def load_effort(path: str | Path, topic: str, model: RobotModel, effort_kind: st
     q̇ and q̈ are estimated, as its stamp is not the time of its values.
 
     Raises :class:`BagError` for a bad bag or topic, and when fewer than 10
-    usable samples carry efforts for every model joint.
+    usable samples carry efforts for every model joint.  ``report``
+    receives the line about a recording that was not closed (read up to
+    its last complete record).
     """
     stamps, positions, velocities, measured_flags, efforts = [], [], [], [], []
     dropped: Counter = Counter()
     messages = 0
     last = np.iinfo(np.int64).min
-    with JointStateBag(path, topic) as bag:
+    with JointStateBag(path, topic, report=report) as bag:
         decoder = bag.decoder(model.joint_names, effort=True)
         for _, raws in bag.chunks(CHUNK):
             states = decoder.decode(raws)

@@ -266,7 +266,8 @@ def _outputs(job: Job) -> dict[str, Path]:
 
 def _result(job: Job, status: str, **figures: object) -> dict:
     result = {'bag': job.name, 'source': job.source, 'status': status, 'samples': 0,
-              'dropped': 0, 'reasons': {}, 'messages': 0, 'seconds': 0.0, 'message': ''}
+              'dropped': 0, 'reasons': {}, 'messages': 0, 'seconds': 0.0, 'message': '',
+              'recovered': ''}
     result.update(figures)
     return result
 
@@ -309,7 +310,8 @@ def run_job(job: Job) -> dict:
     Everything is written under temporary names beside the targets and
     renamed into place at the end, the marker last; on failure nothing is
     left.  Returns a small summary: bag, source, status (``done`` or
-    ``failed``), samples, dropped, reasons, messages, seconds, message.
+    ``failed``), samples, dropped, reasons, messages, seconds, message, and
+    ``recovered``: how an incomplete recording was read ('' if complete).
     """
     began = time.perf_counter()
     directory = Path(job.output_dir)
@@ -338,7 +340,7 @@ def run_job(job: Job) -> dict:
             encoding='utf-8')
         with _signals_held():   # all of the outputs and the marker, or none
             staged.commit()
-        result.update(figures, status='done')
+        result.update(figures, status='done', recovered=summary.recovered)
     except Exception as error:   # one bag's failure, whatever it is, must not stop the others
         result['message'] = _describe(error)
     finally:
@@ -733,6 +735,9 @@ def main_many(argv: Sequence[str] | None = None) -> int:
               f'{count["skipped"]} skipped, '
               f'{count["failed"]} failed; {sum(r["samples"] for r in ordered)} samples -> '
               f'{args.output_dir} in {time.perf_counter() - began:.2f} s')
+    for r in ordered:
+        if r['recovered']:
+            print(f'{PROG}: warning: {r["bag"]}: {r["recovered"]}', file=sys.stderr)
     for r in failed:
         print(f'{PROG}: error: {r["bag"]}: {r["message"]}', file=sys.stderr)
     return 1 if failed else 0

@@ -23,11 +23,11 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import yaml
 
-from .cli import add_robot_arguments, robot_from_arguments, Staged, write_outputs
+from .cli import add_robot_arguments, robot_from_arguments, Staged, warner, write_outputs
 from .effort_data import add_effort_bag_arguments, load_effort
 from ..core.identification.friction import fit_friction_windows, FrictionFit, WINDOW
 from ..core.errors import ConfigError
@@ -111,16 +111,18 @@ def table(names: Sequence[str], units: Sequence[str], fits: Sequence[FrictionFit
 
 def identify(bag: str | Path, topic: str, model: RobotModel, effort_kind: str = 'total',
              offset: bool = False, min_speed: float = MIN_SPEED, window: float = WINDOW,
-             held: bool = False) -> list[FrictionFit]:
+             held: bool = False, report: Callable[[str], None] | None = None
+             ) -> list[FrictionFit]:
     """
     Fit the friction of ``model``'s joints to the efforts of ``topic`` in ``bag``.
 
     ``held``: the efforts are torques held from their stamp to the next
     sample (a controller's commands), not instantaneous measurements.
     Raises :class:`BagError` for an unreadable recording or a motion that
-    does not separate the coefficients.
+    does not separate the coefficients; ``report`` gets the line about a
+    recording that was not closed (:func:`.effort_data.load_effort`).
     """
-    data = load_effort(bag, topic, model, effort_kind)
+    data = load_effort(bag, topic, model, effort_kind, report=report)
     known = data.measured - data.dynamics.coriolis - data.dynamics.gravity
     effort = None
     if held:
@@ -171,7 +173,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise BagError(f'--output {str(args.output)!r}: directory '
                            f'{str(args.output.parent)!r} does not exist')
         fits = identify(args.bag, args.topic, model, args.effort_kind, args.offset,
-                        args.min_speed, args.window, args.held_effort)
+                        args.min_speed, args.window, args.held_effort, warner(PROG))
         units = [force_unit(joint.type) for joint in model.chain.joints]
         print(table(model.joint_names, units, fits, args.offset))
         if args.output is not None:

@@ -15,7 +15,7 @@ import argparse
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 from matplotlib.colors import TABLEAU_COLORS
@@ -23,7 +23,8 @@ from matplotlib.figure import Figure
 
 from .. import schema
 from ..io.bags import BagError, JointStateDecoder, check_topic, open_reader, read_chunks
-from .cli import add_robot_arguments, report_stop, robot_from_arguments, Staged, stop_signals
+from .cli import (add_robot_arguments, report_stop, robot_from_arguments, Staged,
+                  stop_signals, warner)
 from ..core.errors import ConfigError
 from ..params.robot import load_robot
 from ..core.model import RobotModel
@@ -79,17 +80,21 @@ def detect_namespace(topics: Sequence[str], bag: str | Path) -> str:
     return found[0] if found else OUTPUT_NAMESPACE
 
 
-def read_dynamics(bag: str | Path, namespace: str | None = None) -> DynamicsSeries:
+def read_dynamics(bag: str | Path, namespace: str | None = None,
+                  report: Callable[[str], None] | None = None) -> DynamicsSeries:
     """
     Read the JointState term topics of ``bag`` (term in ``effort``, header stamps).
 
     The topics are ``<namespace>/<term>``; with ``namespace`` None, it is
     detected (:func:`detect_namespace`).  ``<namespace>/torque`` must be
     present; the other terms are read when there.  Joint names come from the
-    first torque message.
+    first torque message.  A recording that was not closed is read up to
+    its last complete record; ``report`` gets the line saying so.
     """
     path = Path(bag)
-    reader = open_reader(path)
+    reader, recovery = open_reader(path)
+    if recovery is not None and report is not None:
+        report(recovery.line())
     try:
         if namespace is None:
             namespace = detect_namespace(list(reader.topics), path)
@@ -195,7 +200,8 @@ def plot_series(series: DynamicsSeries, joint: int | None = None,
 
 
 def plot_bag(bag: str | Path, output: str | Path | None = None, joint: int | None = None,
-             model: RobotModel | None = None, namespace: str | None = None) -> Figure:
+             model: RobotModel | None = None, namespace: str | None = None,
+             report: Callable[[str], None] | None = None) -> Figure:
     """
     Read ``bag``, draw its terms (see :func:`plot_series`) and save to ``output`` if given.
 
@@ -203,9 +209,9 @@ def plot_bag(bag: str | Path, output: str | Path | None = None, joint: int | Non
     config/prr.yaml).  ``namespace`` holds the outputs (``/inverse_dynamics``
     with the default node name); None detects it from the bag, which must
     then hold one set of outputs.  The format follows the suffix (.png, .pdf,
-    .svg).
+    .svg).  ``report``: as for :func:`read_dynamics`.
     """
-    series = read_dynamics(bag, namespace)
+    series = read_dynamics(bag, namespace, report)
     model = load_robot() if model is None else model
     figure = plot_series(series, joint, joint_units(model, series.joint_names),
                          f'Inverse dynamics of {Path(bag).name} ({series.namespace}): '
@@ -250,7 +256,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     with stop_signals():
         try:
             plot_bag(args.bag, staged.file(output), args.joint, robot_from_arguments(args),
-                     args.namespace)
+                     args.namespace, warner(PROG))
             staged.commit()
         except BagError as error:
             print(f'{PROG}: error: {error}', file=sys.stderr)

@@ -34,7 +34,7 @@ from ..schema import (JOINT_STATES_BAG, MASS_MATRIX, OFFLINE_EFFORT_OUTPUTS, OUT
                       output_topic, published_terms, TERM_NAMES)
 from .bag_processing import add_processing_arguments, process, PROG, processing_options
 from .cli import (add_robot_arguments, report_error, report_stop, robot_from_arguments,
-                  Staged, stop_signals)
+                  Staged, stop_signals, warner)
 
 PLOT_FORMATS = ('.png', '.pdf', '.svg')
 #: An absolute ROS namespace: '/', or '/'-separated names of letters, digits and '_'.
@@ -158,7 +158,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                   storage=args.storage, csv=csv,
                                   progress=bar.update if bar is not None else None,
                                   namespace=args.namespace, sinks=[parquet] if parquet else (),
-                                  **options)
+                                  report=warner(PROG), **options)
             if bar is not None:
                 bar.close()
                 bar = None
