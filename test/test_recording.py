@@ -11,9 +11,13 @@ file's bytes (:func:`bag_tools.complete_mcap_messages`).
 
 from __future__ import annotations
 
+import shutil
 import signal
+import sqlite3
 import sys
+import tempfile
 import time
+from contextlib import closing
 from pathlib import Path
 
 from bag_tools import complete_mcap_messages, read_bag
@@ -21,6 +25,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from node_harness import joint_state, Peer, Process, run, sample, start_node
 import pytest
 from rclpy.qos import QoSProfile
+import yaml
 
 NAMES = ['joint1', 'joint2', 'joint3']
 #: Runs a program with a file size limit (bytes, argv[1]) and SIGXFSZ ignored, so that a
@@ -45,6 +50,36 @@ def _wait_for(condition, timeout: float, what: str) -> None:
 def _mcap(bag: Path) -> Path:
     (mcap,) = bag.glob('*.mcap')
     return mcap
+
+
+def _complete_states(bag: Path, topic: str = '/joint_states') -> int:
+    """
+    Count the JointState records that are complete in the bag's file, independently.
+
+    mcap: a scan of the bytes; sqlite3: the rows sqlite itself reads in a
+    copy of the .db3 and its journal (its last commit).
+    """
+    for mcap in bag.glob('*.mcap'):
+        return len(complete_mcap_messages(mcap).get(topic, ()))
+    (db3,) = bag.glob('*.db3')
+    with tempfile.TemporaryDirectory() as holder:
+        for source in bag.glob(db3.name + '*'):
+            shutil.copyfile(source, Path(holder) / source.name)
+        with closing(sqlite3.connect(Path(holder) / db3.name)) as connection:
+            (count,), = connection.execute(
+                'SELECT COUNT(*) FROM messages JOIN topics ON messages.topic_id = topics.id '
+                'WHERE topics.name = ?', (topic,))
+    return count
+
+
+def _metadata_count(bag: Path, topic: str) -> int:
+    """Return the count of ``topic`` in the bag's metadata.yaml (0 while it is absent)."""
+    try:
+        info = yaml.safe_load((bag / 'metadata.yaml').read_text())
+    except (OSError, yaml.YAMLError):
+        return 0
+    return next((t['message_count'] for t in info['rosbag2_bagfile_information'][
+        'topics_with_message_count'] if t['topic_metadata']['name'] == topic), 0)
 
 
 def test_sigkilled_recording_is_read_by_process_bag(colcon_install, processes, tmp_path):
@@ -86,7 +121,7 @@ def _statuses(peer: Peer, received: list, timeout: float = 10.0) -> dict:
     return {status.name: status for status in received[-1].status}
 
 
-@pytest.mark.parametrize('storage', ['mcap'])
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
 def test_write_failure_stops_the_recording_not_the_node(colcon_install, context, processes,
                                                         peers, tmp_path, storage):
     """The bag hits the file size limit: one ERROR, /diagnostics ERROR, outputs go on."""
@@ -105,9 +140,10 @@ def test_write_failure_stops_the_recording_not_the_node(colcon_install, context,
               [sample(k)[0] for k in ks])
     errors = [line for line in node.output().splitlines() if '[ERROR]' in line]
     assert len(errors) == 1, node.output()
-    assert str(bag) in errors[0] and 'File too large' in errors[0], errors[0]
+    failure = 'File too large' if storage == 'mcap' else 'disk I/O error'   # sqlite's EFBIG
+    assert str(bag) in errors[0] and failure in errors[0], errors[0]
     status = _statuses(peer, received)['inverse_dynamics: recording']
-    assert status.level == DiagnosticStatus.ERROR and 'File too large' in status.message
+    assert status.level == DiagnosticStatus.ERROR and failure in status.message
     # still publishing after the failure: a sample sent now comes out
     later = ks[-1] + 1
     peer.send([joint_state(sample(later)[0], NAMES, sample(later)[1], sample(later)[2])],
@@ -116,10 +152,49 @@ def test_write_failure_stops_the_recording_not_the_node(colcon_install, context,
     output = node.output()
     assert 'Traceback' not in output and 'FATAL' not in output, output
     assert len([line for line in output.splitlines() if '[ERROR]' in line]) == 1, output
-    complete = complete_mcap_messages(_mcap(bag))['/joint_states']
-    assert len(complete) > 1000
+    complete = _complete_states(bag)
+    # sqlite3 keeps its last commit: the limit hits its -wal inside a second's transaction
+    assert complete > (1000 if storage == 'mcap' else 100)
     offline = tmp_path / 'offline'
     result = run(colcon_install, 'process_bag', [str(bag), str(offline)], timeout=120)
     assert result.returncode == 0, result.stdout + result.stderr
     computed = len(read_bag(offline)['/inverse_dynamics/torque'])
-    assert computed >= 0.9 * len(complete), (computed, len(complete))
+    assert computed >= 0.9 * complete, (computed, complete)
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_sigkill_loses_nothing_that_was_flushed(colcon_install, context, processes, peers,
+                                                tmp_path, storage):
+    """
+    Every sample processed before the last flush survives SIGKILL, and process_bag reads it.
+
+    The test waits until metadata.yaml (rewritten at every flush, after
+    the data) counts every sample sent, then kills the node: no wall-clock
+    bound, only that a flush comes.
+    """
+    bag = tmp_path / 'killed'
+    node = start_node(colcon_install, processes, tmp_path, '-p', f'record_bag:={bag}',
+                      '-p', f'record_storage:={storage}')
+    peer = Peer(context, 'joint_states', '/inverse_dynamics')
+    peers.append(peer)
+    peer.wait_connected()
+    k0 = peer.prime(NAMES, 0)
+    ks = list(range(k0, k0 + 1500))
+    peer.send([joint_state(sample(k)[0], NAMES, sample(k)[1], sample(k)[2]) for k in ks],
+              [sample(k)[0] for k in ks])
+    sent = ks[-1] + 1   # every input, the priming ones included
+    _wait_for(lambda: _metadata_count(bag, '/joint_states') == sent, 30,
+              f'metadata.yaml to count the {sent} inputs')
+    node.popen.send_signal(signal.SIGKILL)
+    assert node.wait() == -signal.SIGKILL
+    assert _complete_states(bag) == sent
+    assert _complete_states(bag, '/inverse_dynamics/torque') == len(peer.stamps)
+    offline = tmp_path / 'offline'
+    result = run(colcon_install, 'process_bag', [str(bag), str(offline)], timeout=120)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert 'Traceback' not in result.stderr
+    assert len(read_bag(offline)['/inverse_dynamics/torque']) == sent
+    if storage == 'mcap':   # rosbags alone cannot open it; one line says what was read
+        (line,) = [line for line in result.stderr.splitlines() if 'warning' in line]
+        assert line.startswith('process_bag: warning: recovered ')
+        assert 'killed.mcap has no summary or footer' in line

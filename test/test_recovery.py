@@ -12,12 +12,16 @@ independent count of the complete records in the damaged file
 
 from __future__ import annotations
 
+import os
 import shutil
 import struct
+import subprocess
+import sys
+import tempfile
 from pathlib import Path
 
-from bag_tools import (complete_mcap_messages, JOINT_STATE, read_bag, run_tool, serialize,
-                       String, trajectory, trajectory_messages, write_bag)
+from bag_tools import (complete_mcap_messages, JOINT_STATE, read_bag, REPO, run_tool, serialize,
+                       String, trajectory, trajectory_messages, tree_hash, write_bag)
 import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
@@ -275,3 +279,43 @@ def test_many_bags_one_of_them_cut(recording, tmp_path):
     assert 'rec.mcap has no summary or footer' in line
     complete = complete_mcap_messages(_mcap(inputs / 'cut'))['/joint_states']
     assert len(read_bag(tmp_path / 'out' / 'rec')['/inverse_dynamics/torque']) == len(complete)
+
+
+#: Writes a sqlite3 bag with the package's writer, flushes 300 messages (committed into the
+#: .db3), commits 200 more into the write-ahead log only, writes 100 uncommitted, and dies
+#: without closing, as a killed recorder does.
+KILLED_SQLITE = '''
+import os, sys
+from prr_dynamics_ros.io.bag_writer import BagWriter
+writer = BagWriter(sys.argv[1], 'sqlite3', fast=None)
+topic = writer.add_topic('/note', 'std_msgs/msg/String')
+raw = bytes.fromhex('0001000006000000') + b'hello' + bytes(3)
+for k in range(600):
+    writer.write_serialized(topic, raw, 1000 + k)
+    if k == 299:
+        writer.flush().result()
+    if k == 499:
+        writer._writer.storage.conn.commit()   # in the log, not yet in the .db3
+os._exit(0)
+'''
+
+
+def test_sqlite3_bag_not_closed_read_as_sqlite_recovers_it(tmp_path):
+    bag = tmp_path / 'killed'
+    subprocess.run([sys.executable, '-c', KILLED_SQLITE, str(bag)], check=True,
+                   env=dict(os.environ, PYTHONPATH=str(REPO)))
+    assert sorted(p.name for p in bag.iterdir()) == [
+        'killed.db3', 'killed.db3-shm', 'killed.db3-wal', 'metadata.yaml']
+    before = tree_hash(bag)
+    with AnyReader([bag / 'killed.db3']) as reader:   # the .db3 alone: the flushed part
+        assert reader.message_count == 300
+    reader, recovery = bags.open_reader(bag)
+    try:
+        times = [t for _, t, _ in reader.messages()]
+    finally:
+        reader.close()
+    assert times == list(range(1000, 1500))   # the last commit, from the log
+    assert recovery.messages == 500 and 'killed.db3 not closed' in recovery.line()
+    assert 'killed.db3-wal' in recovery.line()
+    assert tree_hash(bag) == before   # the input as it was; the copy is gone
+    assert not list(Path(tempfile.gettempdir()).glob('prr_dynamics_recovery.*'))

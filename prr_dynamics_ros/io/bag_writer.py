@@ -13,16 +13,24 @@ Messages go in already serialised: one at a time (:meth:`BagWriter.write_seriali
 the node), or a block of samples at once (:meth:`BagWriter.write_rows`,
 ``process_bag``), which takes :mod:`.rosbags_fast` when asked for and
 available, and rosbags' public per-message writes otherwise, with the same bytes.
+
+A recording calls :meth:`BagWriter.flush` at an interval, so that a crash
+loses only what came after the last one: ``metadata.yaml`` is written then
+(renamed into place, so it is the old one or the new one) and, through
+:mod:`.rosbags_fast`, the pending mcap chunk is written (sqlite3: committed).
 """
 
 from __future__ import annotations
 
 import functools
 import os
+import sqlite3
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
+import yaml
 from rosbags.interfaces import (Connection, Qos, QosDurability, QosHistory, QosLiveliness,
                                 QosReliability, QosTime)
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
@@ -34,8 +42,17 @@ from ..schema import OUTPUT_QOS_DEPTH
 STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
 #: rosbag2 bag format version of ROS 2 Jazzy.
 BAG_VERSION = 9
+#: What rosbags' writer raises when it cannot write: its own errors, the file system's
+#: (ENOSPC, EIO, EFBIG, ...) and sqlite's ("database or disk is full").
+_FAILURES = (WriterError, OSError, sqlite3.Error)
+#: The storage file's suffix, as rosbags names it (``<bag>/<bag>.mcap``).
+_SUFFIXES = {'mcap': '.mcap', 'sqlite3': '.db3'}
 #: rosbag2's "infinite" duration in offered QoS profiles.
 _INFINITE = QosTime(sec=9223372036, nsec=854775807)
+#: Stand-ins for the numbers of metadata.yaml in its text, replaced at each flush: 19 digits,
+#: unlike any other number there (QoS durations have 9 or 10).
+_PLACEHOLDER = 8_123_456_789_000_000_000
+_DUMPER = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)
 
 
 class RecordingError(Exception):
@@ -132,6 +149,59 @@ def offered_qos(depth: int) -> Qos:
                avoid_ros_namespace_conventions=False)
 
 
+def _qos(profile: Qos) -> dict[str, Any]:
+    """Return an offered QoS profile as rosbag2 (bag version 9) writes it in metadata.yaml."""
+    def duration(value: QosTime) -> dict[str, int]:
+        return {'sec': value.sec, 'nsec': value.nsec}
+    return {'history': profile.history.name.lower(), 'depth': profile.depth,
+            'reliability': profile.reliability.name.lower(),
+            'durability': profile.durability.name.lower(),
+            'deadline': duration(profile.deadline), 'lifespan': duration(profile.lifespan),
+            'liveliness': profile.liveliness.name.lower(),
+            'liveliness_lease_duration': duration(profile.liveliness_lease_duration),
+            'avoid_ros_namespace_conventions': profile.avoid_ros_namespace_conventions}
+
+
+def _numbers(writer: Writer) -> list[int]:
+    """Return the duration and start [ns], the message count and each topic's, of ``writer``."""
+    return [max(0, writer.max_timestamp - writer.min_timestamp), writer.min_timestamp,
+            sum(writer.counts.values()), *(writer.counts[c.id] for c in writer.connections)]
+
+
+def bag_metadata(writer: Writer, storage_file: str, numbers: Sequence[int] | None = None
+                 ) -> dict[str, Any]:
+    """
+    Return the metadata.yaml content rosbags' ``writer`` will write at close, as it stands.
+
+    Bag format version 9, one storage file ``storage_file`` (its name),
+    from the writer's public attributes: its connections, their counts and
+    the first and last log time [ns].  ``numbers`` replace those figures
+    (in the order of :func:`_numbers`).
+    """
+    duration, start, count, *counts = _numbers(writer) if numbers is None else numbers
+    return {'rosbag2_bagfile_information': {
+        'version': writer.version,
+        'storage_identifier': writer.storage_plugin.name.lower(),
+        'relative_file_paths': [storage_file],
+        'duration': {'nanoseconds': duration},
+        'starting_time': {'nanoseconds_since_epoch': start},
+        'message_count': count,
+        'topics_with_message_count': [
+            {'topic_metadata': {
+                'name': c.topic, 'type': c.msgtype,
+                'serialization_format': c.ext.serialization_format,
+                'offered_qos_profiles': [_qos(q) for q in c.ext.offered_qos_profiles],
+                'type_description_hash': c.digest},
+             'message_count': topic_count}
+            for c, topic_count in zip(writer.connections, counts)],
+        'compression_format': '', 'compression_mode': '',
+        'files': [{'path': storage_file, 'starting_time': {'nanoseconds_since_epoch': start},
+                   'duration': {'nanoseconds': duration}, 'message_count': count}],
+        'custom_data': None,
+        'ros_distro': 'rosbags',
+    }}
+
+
 def _describe(error: BaseException) -> str:
     text = str(error).strip()
     return f'{type(error).__name__}: {text}' if text else type(error).__name__
@@ -168,11 +238,15 @@ class BagWriter:
             self._writer: Writer | None = kind(self.path, version=BAG_VERSION,
                                                storage_plugin=STORAGES[storage])
             self._writer.open()
-        except (WriterError, OSError) as error:
+        except _FAILURES as error:
             raise RecordingError(f'cannot create bag {os.fspath(self.path)}: '
                                  f'{_describe(error)}') from None
         #: Messages written, by topic.
         self.counts: dict[str, int] = {}
+        self._storage_file = self.path.name + _SUFFIXES[storage]
+        self._template: tuple[int, str] | None = None   # (topics, metadata.yaml text)
+        self._syncer: ThreadPoolExecutor | None = None
+        self._sync: Future | None = None
 
     def add_topic(self, topic: str, msgtype: str, qos_depth: int = OUTPUT_QOS_DEPTH,
                   qos: Sequence[Qos] = ()) -> Connection:
@@ -189,7 +263,7 @@ class BagWriter:
             connection = writer.add_connection(
                 topic, msgtype, msgdef=msgdef, rihs01=rihs01,
                 offered_qos_profiles=list(qos) or [offered_qos(qos_depth)])
-        except WriterError as error:
+        except _FAILURES as error:
             raise RecordingError(f'cannot add {topic} to bag {os.fspath(self.path)}: '
                                  f'{_describe(error)}') from None
         self.counts[topic] = 0
@@ -205,7 +279,7 @@ class BagWriter:
         """Store an already CDR-serialised message at ``timestamp_ns`` (log time)."""
         try:
             self._open().write(connection, timestamp_ns, data)
-        except (WriterError, OSError) as error:
+        except _FAILURES as error:
             raise RecordingError(f'cannot write bag {os.fspath(self.path)}: '
                                  f'{_describe(error)}') from None
         self.counts[connection.topic] += 1
@@ -227,11 +301,92 @@ class BagWriter:
                 for k, time in enumerate(np.asarray(times).tolist()):
                     for connection, payload in zip(connections, payloads):
                         writer.write(connection, time, payload[k].tobytes())
-        except (WriterError, OSError) as error:
+        except _FAILURES as error:
             raise RecordingError(f'cannot write bag {os.fspath(self.path)}: '
                                  f'{_describe(error)}') from None
         for connection in connections:
             self.counts[connection.topic] += len(times)
+
+    @property
+    def flushes(self) -> bool:
+        """Whether :meth:`flush` writes the pending data (the fast path); else metadata only."""
+        return self.fast
+
+    def flush(self) -> Future | None:
+        """
+        Make what was written so far survive a crash; rewrite metadata.yaml, in the background.
+
+        Through :mod:`.rosbags_fast` (:attr:`flushes`), the pending mcap
+        chunk is closed and handed to the OS (sqlite3: committed); otherwise
+        rosbags keeps it until it holds 1 MiB.  Then, in a thread of its own
+        (so that the caller does not wait for the disk), ``metadata.yaml``
+        gets the counts so far (written beside it and renamed over it: it is
+        the old one or the new one), and the storage file and the directory
+        are synced to the disk (``fsync``: a power cut keeps them too).
+        Returns that work's future, or ``None`` when the previous one still
+        runs (then this flush's metadata is left out).  A failure of that
+        work is raised by the next call, or by :meth:`close`.
+        """
+        writer = self._open()
+        self._raise_sync_error()
+        try:
+            if self.fast:
+                writer.flush()
+            text = self._metadata_text(writer)
+        except Exception as error:   # OSError, WriterError, or rosbags' storage changed
+            raise RecordingError(f'cannot write bag {os.fspath(self.path)}: '
+                                 f'{_describe(error)}') from None
+        if self._sync is not None and not self._sync.done():
+            return None
+        if self._syncer is None:
+            self._syncer = ThreadPoolExecutor(1, thread_name_prefix='bag_sync')
+        self._sync = self._syncer.submit(self._store, text)
+        return self._sync
+
+    def _raise_sync_error(self) -> None:
+        """Raise the failure of the last background metadata write and sync, if it failed."""
+        sync = self._sync
+        if sync is not None and sync.done() and sync.exception() is not None:
+            self._sync = None
+            raise RecordingError(f'cannot write bag {os.fspath(self.path)}: '
+                                 f'{_describe(sync.exception())}')
+
+    def _metadata_text(self, writer: Writer) -> str:
+        """Return metadata.yaml: rendered once per set of topics, its figures replaced later."""
+        topics = len(writer.connections)
+        if self._template is None or self._template[0] != topics:
+            stand_ins = [_PLACEHOLDER + k for k in range(3 + topics)]
+            self._template = topics, yaml.dump(
+                bag_metadata(writer, self._storage_file, stand_ins), Dumper=_DUMPER,
+                default_flow_style=False)
+        text = self._template[1]
+        for k, value in enumerate(_numbers(writer)):
+            text = text.replace(str(_PLACEHOLDER + k), str(value))
+        return text
+
+    def _store(self, text: str) -> None:
+        """Write metadata.yaml atomically, then sync it, the directory and the storage file."""
+        partial = self.path / '.metadata.yaml.partial'
+        try:
+            partial.write_text(text, encoding='utf-8')
+            os.replace(partial, self.path / 'metadata.yaml')
+        finally:
+            partial.unlink(missing_ok=True)
+        for path in (self.path / self._storage_file, self.path / 'metadata.yaml', self.path):
+            handle = os.open(path, os.O_RDONLY)
+            try:
+                os.fsync(handle)
+            finally:
+                os.close(handle)
+
+    def _join_sync(self) -> BaseException | None:
+        """Wait for the background work to end; return its failure (``None`` if none)."""
+        syncer, self._syncer = self._syncer, None
+        if syncer is None:
+            return None
+        syncer.shutdown(wait=True)
+        sync, self._sync = self._sync, None
+        return sync.exception() if sync is not None else None
 
     @property
     def closed(self) -> bool:
@@ -242,15 +397,20 @@ class BagWriter:
         """Write the index and ``metadata.yaml``; idempotent."""
         writer, self._writer = self._writer, None
         if writer is not None:
+            failed = self._join_sync()   # before rosbags' metadata.yaml, which is final
             try:
                 writer.close()
-            except (WriterError, OSError) as error:
+            except _FAILURES as error:
                 raise RecordingError(f'cannot write bag {os.fspath(self.path)}: '
                                      f'{_describe(error)}') from None
+            if failed is not None:
+                raise RecordingError(f'cannot write bag {os.fspath(self.path)}: '
+                                     f'{_describe(failed)}')
 
     def abort(self) -> None:
-        """Stop writing without finishing the bag (the caller removes it)."""
+        """Stop writing without finishing the bag (the caller removes it, or reads it so)."""
         writer, self._writer = self._writer, None
+        self._join_sync()
         if writer is not None:
             try:
                 writer.abort()

@@ -17,7 +17,11 @@ messages are encoded in blocks from the :mod:`.codecs` layouts.
 
 from __future__ import annotations
 
+import shutil
+import sqlite3
 import struct
+import tempfile
+from contextlib import closing
 from dataclasses import dataclass
 from itertools import islice
 from pathlib import Path
@@ -316,29 +320,72 @@ def _storage_files(path: Path) -> list[Path]:
     return [file for file in files if file.is_file()]
 
 
+def _journals(db3: Path) -> list[Path]:
+    """Return the sqlite journal files beside ``db3`` (-wal, -journal): it was not closed."""
+    return [db3.with_name(db3.name + suffix) for suffix in ('-wal', '-journal')
+            if db3.with_name(db3.name + suffix).is_file()]
+
+
+def _storage_file(path: Path, failure: str) -> Path | None:
+    """Return the one storage file of bag ``path`` (itself if a file); ``None`` if none."""
+    if not path.is_dir():
+        return path
+    files = _storage_files(path)
+    if len(files) > 1:
+        raise BagError(f'cannot read bag {str(path)!r}: {failure}; it holds '
+                       f'{len(files)} storage files, which cannot be recovered as one '
+                       f'(give one of them: {", ".join(f.name for f in files)})')
+    return files[0] if files else None
+
+
+def _recover_sqlite(path: Path, db3: Path, lacks: list[str]) -> tuple[AnyReader, Recovery]:
+    """
+    Read a .db3 that was not closed as sqlite itself recovers it, from a copy.
+
+    rosbags opens a .db3 alone (immutable), which ignores its write-ahead
+    log or rollback journal; a copy of the files in a temporary directory
+    is opened by sqlite, which replays the log (rolls the journal back)
+    there, so the input is left as it is.  The copy goes with the reader.
+    """
+    journals = _journals(db3)
+    lacks.append(f'{db3.name} not closed ({", ".join(j.name for j in journals)} beside it)')
+    holder = Path(tempfile.mkdtemp(prefix='prr_dynamics_recovery.'))
+    try:
+        copy = holder / db3.name
+        for source in (db3, *journals):
+            shutil.copyfile(source, holder / source.name)
+        with closing(sqlite3.connect(copy)) as connection:
+            connection.execute('PRAGMA journal_mode=DELETE')   # the log, checkpointed
+        reader = _any_reader(copy)
+    except Exception as error:   # sqlite's or rosbags' error on a damaged file
+        shutil.rmtree(holder, ignore_errors=True)
+        raise BagError(f'cannot read bag {str(path)!r}: {db3.name} is not closed and sqlite '
+                       f'cannot recover it: {_describe(error)}') from None
+    reader.stack.callback(shutil.rmtree, holder, True)
+    return reader, Recovery(path, db3, tuple(lacks), reader.message_count,
+                            f'as sqlite recovers its last commit from {journals[0].name}',
+                            reader.end_time - 1 if reader.message_count else None)
+
+
 def _recover(path: Path, failure: str) -> tuple[AnyReader, Recovery] | None:
     """
     Open a bag that rosbags cannot open as it is, from its storage file; ``None`` if none.
 
     A directory without (usable) ``metadata.yaml`` is read from its one
-    storage file; an mcap file without summary or footer up to its last
-    complete record (:mod:`.mcap_recovery`).  Raises :class:`BagError` when
-    the storage file cannot be read either, or there are several.
+    storage file; a .db3 that was not closed as sqlite recovers it
+    (:func:`_recover_sqlite`); an mcap file without summary or footer up
+    to its last complete record (:mod:`.mcap_recovery`).  Raises
+    :class:`BagError` when the storage file cannot be read either, or there
+    are several.
     """
-    lacks: list[str] = []
-    storage = path
-    if path.is_dir():
-        metadata = (path / 'metadata.yaml').is_file()
-        if not metadata:
-            lacks.append('no metadata.yaml')
-        files = _storage_files(path)
-        if not files:
-            return None
-        if len(files) > 1:
-            raise BagError(f'cannot read bag {str(path)!r}: {failure}; it holds '
-                           f'{len(files)} storage files, which cannot be recovered as one '
-                           f'(give one of them: {", ".join(f.name for f in files)})')
-        storage, = files
+    storage = _storage_file(path, failure)
+    if storage is None or storage.suffix not in ('.mcap', '.db3'):
+        return None
+    metadata = path.is_dir() and (path / 'metadata.yaml').is_file()
+    lacks = [] if metadata or not path.is_dir() else ['no metadata.yaml']
+    if storage.suffix == '.db3' and _journals(storage):
+        return _recover_sqlite(path, storage, lacks)
+    if storage is not path:
         try:
             reader = _any_reader(storage)
         except Exception as error:   # rosbags raises many kinds for a bad file
@@ -375,19 +422,26 @@ def open_reader(path: Path) -> tuple[AnyReader, Recovery | None]:
     Open a bag with rosbags; return the opened reader, and how it was recovered (or ``None``).
 
     A recording that was not closed (no ``metadata.yaml``, an mcap file
-    without summary or cut short) is read up to its last complete record
-    (:func:`_recover`).  Anything else unreadable raises :class:`BagError`
-    saying why.
+    without summary or cut short, a .db3 beside its sqlite journal) is
+    read up to its last complete record (:func:`_recover`).  Anything else
+    unreadable raises :class:`BagError` saying why.
     """
     if not path.exists():
         raise BagError(f'input bag {str(path)!r} does not exist')
     try:
-        return _any_reader(path), None
-    except Exception as error:   # rosbags raises many kinds for a bad bag
-        failure = _describe(error)
-    recovered = _recover(path, failure)
-    if recovered is None:
-        raise BagError(f'cannot read bag {str(path)!r}: {failure}')
+        storage = _storage_file(path, '')
+    except BagError:   # several storage files: rosbags reads them with metadata.yaml
+        storage = None
+    if storage is not None and storage.suffix == '.db3' and _journals(storage):
+        recovered = _recover(path, 'not closed')
+    else:
+        try:
+            return _any_reader(path), None
+        except Exception as error:   # rosbags raises many kinds for a bad bag
+            failure = _describe(error)
+        recovered = _recover(path, failure)
+        if recovered is None:
+            raise BagError(f'cannot read bag {str(path)!r}: {failure}')
     return recovered
 
 

@@ -1,13 +1,16 @@
 """
-The one place that uses rosbags' private API: block writes and chunk reads of rosbag2 bags.
+The one place that uses rosbags' private API: block writes, flushes and chunk reads of bags.
 
 rosbags' public API writes and reads one message per Python call (a few µs
 each); ``process_bag`` writes six messages per sample.  This module reaches
 into rosbags' storage classes (``rosbags.rosbag2.storage_mcap`` and
 ``storage_sqlite3``, ``rosbags.rosbag2.reader``) to write a block of samples
 with one numpy copy (mcap message indexes built with numpy, sqlite3 with one
-``executemany``) and to read an mcap topic chunk by chunk.  Nothing else in
-the package imports private rosbags names.
+``executemany``) and to read an mcap topic chunk by chunk.  It also flushes
+a recording (:meth:`FastWriter.flush`), which rosbags' public API cannot:
+its mcap storage closes a chunk only past 1 MiB, its sqlite3 storage
+commits only at close.  Nothing else in the package imports private
+rosbags names.
 
 The first call of :func:`available` (or :func:`status`) for a storage, mcap
 or sqlite3, probes it, once per process: the names must be there and a tiny
@@ -90,6 +93,12 @@ try:
                 if bio.tell() >= MCAP_CHUNK_BYTES:
                     self.close_chunk()
 
+        def flush(self) -> None:
+            """Close the pending chunk if it holds messages; hand the file's buffer to the OS."""
+            if self.chunk.msgs or self._index:
+                self.close_chunk()
+            self.bio.flush()
+
         def close_chunk(self) -> None:
             """Close the chunk: its record, message indexes (rosbags' and ours), index entry."""
             data = self.chunk.bio.getvalue()
@@ -127,7 +136,35 @@ try:
             self._index = defaultdict(list)
 
     class _Sqlite3Storage(Sqlite3Writer):
-        """rosbags' sqlite3 storage plus block writes (one executemany per block)."""
+        """rosbags' sqlite3 storage plus block writes (one executemany per block) and flushes."""
+
+        def __init__(self, path: Path, compression: Any) -> None:
+            super().__init__(path, compression)
+            self._wal = False
+
+        def flush(self) -> None:
+            """
+            Commit what is written, in WAL mode, copied into the .db3 (a checkpoint).
+
+            In WAL mode an open transaction never touches the .db3 file, so a
+            reader of it alone (rosbags opens it immutable) sees the last
+            commit after a crash of the process.  sqlite does not sync to the
+            disk itself (``synchronous=OFF``, as rosbag2's default): the
+            caller syncs the .db3 after the checkpoint, in the background.
+            """
+            self.conn.commit()
+            if not self._wal:
+                self.conn.execute('PRAGMA journal_mode=WAL')
+                self.conn.execute('PRAGMA synchronous=OFF')
+                self._wal = True
+            self.conn.execute('PRAGMA wal_checkpoint(PASSIVE)')
+
+        def close(self, version: int, metadata: str) -> None:
+            """Close as rosbags does, back in the rollback journal mode (no -wal file left)."""
+            if self._wal:
+                self.conn.commit()
+                self.conn.execute('PRAGMA journal_mode=DELETE')
+            super().close(version, metadata)
 
         def write_rows(self, ids: Sequence[int], times: np.ndarray,
                        payloads: Sequence[np.ndarray]) -> None:
@@ -138,7 +175,7 @@ try:
                  for channel, payload in zip(ids, payloads)))
 
     class FastWriter(Writer):
-        """rosbags' rosbag2 writer with :meth:`write_rows` (block writes)."""
+        """rosbags' rosbag2 writer with :meth:`write_rows` (block writes) and :meth:`flush`."""
 
         STORAGE_PLUGINS = {StoragePlugin.SQLITE3: _Sqlite3Storage,
                            StoragePlugin.MCAP: _McapStorage}
@@ -155,6 +192,12 @@ try:
                 self.counts[connection.id] += len(times)
             self.min_timestamp = min(self.min_timestamp, int(times.min()))
             self.max_timestamp = max(self.max_timestamp, int(times.max()))
+
+        def flush(self) -> None:
+            """Hand what is written to the OS: mcap, the pending chunk; sqlite3, committed."""
+            if self.storage is None:
+                raise WriterError('Bag was not opened.')
+            self.storage.flush()
 except (ImportError, AttributeError, TypeError) as error:   # rosbags' internals changed
     _MISSING: Exception | None = error
 else:

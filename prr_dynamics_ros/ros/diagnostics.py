@@ -1,8 +1,8 @@
 """
 The node's health on ``/diagnostics`` (diagnostic_msgs/DiagnosticArray), once a second.
 
-Three statuses, named ``<node>: <task>`` with the robot as ``hardware_id``,
-as diagnostic_updater names them:
+Three statuses (four when recording), named ``<node>: <task>`` with the
+robot as ``hardware_id``, as diagnostic_updater names them:
 
 * ``<node>: joint_states input``: the conventions of diagnostic_updater's
   FrequencyStatus and TimeStampStatus: events in the window and since
@@ -17,6 +17,9 @@ as diagnostic_updater names them:
   were dropped in the window, naming the reasons.
 * ``<node>: model``: where the robot comes from, its joints, the payload,
   and the estimator (method, restarts, samples warming up).
+* ``<node>: recording`` (with ``record_bag``): the bag, messages written,
+  the last flush.  ERROR once a write failure stopped it
+  (:mod:`.recording`).
 
 The JointState callback only stores two numbers per message
 (:meth:`Diagnostics.record`); the statistics are computed by the 1 Hz timer,
@@ -84,7 +87,7 @@ class Diagnostics:
         self.durations.append(done_ns - received_ns)
 
     def statuses(self) -> list[DiagnosticStatus]:
-        """Compute the three statuses over the window since the last call."""
+        """Compute the statuses over the window since the last call."""
         node, pipeline = self.node, self.node.pipeline
         now = time.monotonic_ns()
         window = max(now - self._window_start_ns, 1) * 1e-9
@@ -149,7 +152,12 @@ class Diagnostics:
         values.update(node.extra_diagnostics())
         model = _status(OK, f'{prefix}: model', hardware,
                         f'{len(pipeline.joint_names)} joints from {node.source_text()}', values)
-        return [inputs, outputs, model]
+        if node.recording is None:
+            return [inputs, outputs, model]
+        healthy, message, values = node.recording.status()
+        recording = _status(OK if healthy else ERROR, f'{prefix}: recording', hardware, message,
+                            values)
+        return [inputs, outputs, model, recording]
 
     def publish(self) -> None:
         """Publish the statuses (timer callback)."""

@@ -34,8 +34,8 @@ from ..core.errors import ConfigError
 from ..core.model import RobotModel
 from ..params.values import at_least
 from ..params.node import COLLISION_TIMING
-from ..io.bag_writer import BagWriter
 from ..io.messages import OutputEncoder, WrenchEncoder
+from .recording import Recording
 
 _TYPES = {schema.JOINT_STATE_TYPE: JointState, schema.WRENCH_STAMPED_TYPE: WrenchStamped,
           schema.BOOL_TYPE: Bool}
@@ -69,12 +69,12 @@ class EffortOutputs:
     """Publishers (and recording) of the effort outputs of one node."""
 
     def __init__(self, node: Node, stage: ExternalTorqueStage, encoder: OutputEncoder,
-                 depth: int, recorder: BagWriter | None,
+                 depth: int, recording: Recording | None,
                  warn: Callable[[str], None]) -> None:
         self.stage = stage
         self.encoder = encoder
         self.wrenches = WrenchEncoder(stage.model.tip_link)
-        self.recorder = recorder
+        self.recording = recording
         self.warn = warn
         self.node = node
         qos = QoSProfile(depth=depth)
@@ -93,12 +93,12 @@ class EffortOutputs:
 
     def _send(self, name: str, data: bytes, received: int) -> None:
         self.publishers[name].publish(data)
-        if self.recorder is not None:
+        if self.recording is not None:
             connection = self._connections.get(name)
             if connection is None:
-                connection = self._connections[name] = self.recorder.add_topic(
+                connection = self._connections[name] = self.recording.add_topic(
                     self.publishers[name].topic_name, self._types[name], self._depth)
-            self.recorder.write_serialized(connection, data, received)
+            self.recording.write(connection, data, received)
 
     def publish(self, sec: int, nanosec: int, frame_id: str, sample: Any,
                 received: int) -> None:

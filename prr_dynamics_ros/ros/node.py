@@ -8,7 +8,9 @@ doc/estimation.md), and publishes, with
 the input's header, ``~/torque``, ``~/inertia``, ``~/coriolis``,
 ``~/gravity`` (``~/friction`` when friction is configured) as JointState and
 ``~/mass_matrix`` as Float64MultiArray (conventions: :mod:`.messages`).
-With ``record_bag`` set it also writes its input and outputs to a bag.
+With ``record_bag`` set it also writes its input and outputs to a bag
+(:mod:`.recording`: flushed every second, stopped, not the node, by a write
+failure).
 
 Parameters: every robot parameter of ``config/prr.yaml`` (defaults from the
 installed copy), the node settings in :data:`NODE_SETTINGS`, and the URDF
@@ -41,7 +43,7 @@ from ..core import live
 from ..core.errors import ConfigError
 from ..core.dynamics.kernels import kernels_ready
 from ..core.model import RobotModel
-from ..io.bag_writer import BagWriter as BagRecorder, RecordingError, STORAGES
+from ..io.bag_writer import RecordingError, STORAGES
 from ..io.messages import DecodedJointState, JointStateDecoder, OutputEncoder
 from ..params import robot as robot_source
 from ..params.files import default_config_path, NODE_NAME, read_parameters
@@ -50,6 +52,7 @@ from ..params.prr import ROBOT_PARAMETERS
 from ..params.values import at_least
 from . import (callbacks, description, diagnostics, feedforward, parameters, rclpy_adapter,
                shutdown, wrench_input)
+from .recording import Recording
 from .effort_outputs import effort_stage, EffortOutputs
 
 EXECUTORS = ('events', 'single_threaded')
@@ -175,7 +178,7 @@ class InverseDynamicsNode(Node):
 
     The constructor declares and validates the parameters (raising
     :class:`model.ConfigError` or :class:`bag_writer.RecordingError`), then
-    creates the publishers, the recorder and, last, the subscription.
+    creates the publishers, the recording and, last, the subscription.
     ``arguments`` are the process's arguments as given to ``rclpy.init``
     (``None``: ``sys.argv``), for the public fallback of :mod:`.rclpy_adapter`.
     """
@@ -221,7 +224,7 @@ class InverseDynamicsNode(Node):
                                                  ignored=(*NODE_SETTINGS, *RCLPY_PARAMETERS)))
 
     def _start(self, source: robot_source.RobotSource) -> None:
-        """Build the model's pipeline, publishers, recorder and, last, the subscription."""
+        """Build the model's pipeline, publishers, recording and, last, the subscription."""
         settings = self.settings
         self.source = source
         if source.chain is not None:
@@ -237,19 +240,19 @@ class InverseDynamicsNode(Node):
                                    for term in terms]
         self._output_publishers.append(
             self.create_publisher(Float64MultiArray, f'~/{schema.MASS_MATRIX}', qos))
-        self.recorder, self._input_connection, self._recordings = self._open_recording(
+        self.recording, self._input_connection, self._recordings = self._open_recording(
             [msgtype for _, msgtype in schema.output_types(terms)])
         self._coriolis = None
         if settings['publish_coriolis_matrix']:
             model.coriolis_values([0.0] * model.dof, [0.0] * model.dof)  # its kernel, now
             publisher = self.create_publisher(Float64MultiArray,
                                               f'~/{schema.CORIOLIS_MATRIX}', qos)
-            connection = None if self.recorder is None else self.recorder.add_topic(
+            connection = None if self.recording is None else self.recording.add_topic(
                 publisher.topic_name, schema.MASS_MATRIX_TYPE, settings['output_qos_depth'])
             self._coriolis = (publisher, connection)
         stage = self.pipeline.external
         self.effort = None if stage is None else EffortOutputs(
-            self, stage, self.encoder, settings['output_qos_depth'], self.recorder,
+            self, stage, self.encoder, settings['output_qos_depth'], self.recording,
             self.get_logger().warning)
         self.diagnostics = diagnostics.Diagnostics(self)
         self.feedforward = feedforward.Feedforward(self)
@@ -271,7 +274,7 @@ class InverseDynamicsNode(Node):
             + (f'; with efforts ({stage.kind}, {stage.method}): '
                f'{", ".join(p.topic_name for p in self.effort.publishers.values())}'
                if stage else '')
-            + (f'; recording to {self.recorder.path}' if self.recorder else ''))
+            + (f'; recording to {self.recording.path}' if self.recording else ''))
         self.started = True
 
     def create_subscription(self, msg_type: Any, topic: str, callback: Any, qos_profile: Any,
@@ -311,21 +314,23 @@ class InverseDynamicsNode(Node):
         return {**values, 'robot_description': self._description_text}
 
     def _open_recording(self, output_types: list[str]
-                        ) -> tuple[BagRecorder | None, Any, list[Any]]:
-        """Return the recorder, the input's connection and the outputs' (None, [] if off)."""
+                        ) -> tuple[Recording | None, Any, list[Any]]:
+        """Return the recording, the input's connection and the outputs' (None, [] if off)."""
         if not self.settings['record_bag']:
             return None, None, []
         try:
-            recorder = BagRecorder(self.settings['record_bag'], self.settings['record_storage'])
+            recording = Recording(self, self.settings['record_bag'],
+                                  self.settings['record_storage'])
+            connection = recording.add_topic(self.resolve_topic_name(schema.JOINT_STATES),
+                                             schema.JOINT_STATE_TYPE,
+                                             self.settings['input_qos_depth'])
+            recordings = [recording.add_topic(publisher.topic_name, msgtype,
+                                              self.settings['output_qos_depth'])
+                          for publisher, msgtype in zip(self._output_publishers, output_types)]
+            recording.start()
         except RecordingError as error:
             raise RecordingError(f'record_bag: {error}') from None
-        connection = recorder.add_topic(self.resolve_topic_name(schema.JOINT_STATES),
-                                        schema.JOINT_STATE_TYPE,
-                                        self.settings['input_qos_depth'])
-        recordings = [recorder.add_topic(publisher.topic_name, msgtype,
-                                         self.settings['output_qos_depth'])
-                      for publisher, msgtype in zip(self._output_publishers, output_types)]
-        return recorder, connection, recordings
+        return recording, connection, recordings
 
     def _new_pipeline(self, model: RobotModel, settings: dict[str, Any]
                       ) -> live.LivePipeline:
@@ -505,10 +510,10 @@ class InverseDynamicsNode(Node):
 
     def _on_joint_state(self, data: bytes) -> None:
         started = time.monotonic_ns()
-        recorder = self.recorder
-        if recorder is not None:
+        recording = self.recording
+        if recording is not None:
             received = self.get_clock().now().nanoseconds
-            recorder.write_serialized(self._input_connection, data, received)
+            recording.write(self._input_connection, data, received)
         try:
             message = self.decoder.decode(data)
         except ValueError as error:
@@ -527,14 +532,14 @@ class InverseDynamicsNode(Node):
                                           result.q, result.qd, result.terms, result.mass_matrix)
             for publisher, output in zip(self._output_publishers, outputs):
                 publisher.publish(output)
-            if recorder is not None:
+            if recording is not None:
                 for connection, output in zip(self._recordings, outputs):
-                    recorder.write_serialized(connection, output, received)
+                    recording.write(connection, output, received)
             if self._coriolis is not None:
-                self._publish_coriolis(result, recorder, received if recorder else 0)
+                self._publish_coriolis(result, recording, received if recording else 0)
             if result.external is not None:
                 self.effort.publish(message.sec, message.nanosec, message.frame_id, result,
-                                    received if recorder is not None else 0)
+                                    received if recording is not None else 0)
         elif result is not None:
             self._warn(result, message)
         if self.pipeline.restarts != self._restarts:
@@ -545,14 +550,14 @@ class InverseDynamicsNode(Node):
                             f'{self._restarts} restarts so far', warning=False)
         self.diagnostics.record(started, stamp, time.monotonic_ns())
 
-    def _publish_coriolis(self, result: live.LiveSample, recorder: BagRecorder | None,
+    def _publish_coriolis(self, result: live.LiveSample, recording: Recording | None,
                           received: int) -> None:
         """Publish (and record) C(q, q̇) of a sample on ``~/coriolis_matrix``."""
         publisher, connection = self._coriolis
         data = self.encoder.encode_matrix(self.model.coriolis_values(result.q, result.qd))
         publisher.publish(data)
-        if recorder is not None:
-            recorder.write_serialized(connection, data, received)
+        if recording is not None:
+            recording.write(connection, data, received)
 
     def _warn(self, reason: schema.Drop, message: DecodedJointState) -> None:
         detail = ''
@@ -584,9 +589,8 @@ class InverseDynamicsNode(Node):
         # add up to what arrived).
         self.pipeline.dropped[schema.Drop.OVERLOAD] += (self.backlog.take_overflowed()
                                                         + self.backlog.clear())
-        if self.recorder is not None and not self.recorder.closed:
-            self.recorder.close()
-            summary.append(f'closed bag {self.recorder.path}: {self.recorder.counts}')
+        if self.recording is not None:
+            summary.append(self.recording.close())
         dropped = {k.reason: v for k, v in self.pipeline.dropped.items() if v}
         summary.append(
             f'{self.pipeline.processed} samples published, {self.pipeline.warming} '
