@@ -34,6 +34,7 @@ setup(
             'compare_effort = prr_dynamics_ros.entry:compare_effort',
             'identify_friction = prr_dynamics_ros.entry:identify_friction',
             'identify_dynamics = prr_dynamics_ros.entry:identify_dynamics',
+            'repair_bag = prr_dynamics_ros.entry:repair_bag',
         ],
     },
 )

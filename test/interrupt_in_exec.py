@@ -8,8 +8,8 @@ the repository on ``PYTHONPATH``, and ``STOP_SIGNAL`` (``INT``, the default, or
 with the signal arriving during it: CPython marks a plain KeyboardInterrupt
 that leaves such an ``exec`` as unhandled and, under ``python -m``, ends the
 process by SIGINT at exit even though main handled it.  Where the work writes
-an output (plot_dynamics' figure), half of it is written first, to its staged
-path.
+an output (plot_dynamics' figure, repair_bag's bag), half of it is written
+first, to its staged path.
 """
 
 import os
@@ -17,7 +17,7 @@ import signal
 import sys
 
 from prr_dynamics_ros.tools import (compare_effort, fleet, identify_dynamics, identify_friction,
-                                    plot_dynamics, process_bag, symbolic)
+                                    plot_dynamics, process_bag, repair_bag, symbolic)
 
 SIGNAL = getattr(signal, 'SIG' + os.environ.get('STOP_SIGNAL', 'INT'))
 LIBRARY = f'import os, time\nos.kill(os.getpid(), {int(SIGNAL)})\ntime.sleep(30)\n'
@@ -33,6 +33,12 @@ def half_written_figure(bag, output, *args, **kwargs):
     exec(LIBRARY)
 
 
+def half_written_bag(source, output, *args, **kwargs):
+    output.mkdir()
+    (output / f'{output.name}.mcap').write_bytes(b'\x89MCAP0\r\n half a bag')
+    exec(LIBRARY)
+
+
 TOOLS = {
     'process_bag': (process_bag, [(process_bag, 'process'), (fleet, '_run')]),
     'plot_dynamics': (plot_dynamics, [(plot_dynamics, 'plot_bag')]),
@@ -40,10 +46,12 @@ TOOLS = {
     'identify_friction': (identify_friction, [(identify_friction, 'identify')]),
     'identify_dynamics': (identify_dynamics, [(identify_dynamics, 'load_effort')]),
     'symbolic': (symbolic, [(symbolic, 'derive')]),
+    'repair_bag': (repair_bag, [(repair_bag, 'repair')]),
 }
+WRITERS = {'plot_bag': half_written_figure, 'repair': half_written_bag}
 
 if __name__ == '__main__':
     tool, patches = TOOLS[sys.argv.pop(1)]
     for module, name in patches:
-        setattr(module, name, half_written_figure if name == 'plot_bag' else interrupted_work)
+        setattr(module, name, WRITERS.get(name, interrupted_work))
     sys.exit(tool.main())

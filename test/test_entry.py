@@ -12,7 +12,7 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 NODES = ('inverse_dynamics_node', 'trajectory_publisher')
 TOOLS = ('process_bag', 'plot_dynamics', 'compare_effort', 'identify_friction',
-         'identify_dynamics', 'dynamics_table', 'symbolic')
+         'identify_dynamics', 'dynamics_table', 'symbolic', 'repair_bag')
 
 #: Runs an entry point with a finder that sends the signal to the process when the import of
 #: numpy starts, i.e. in the middle of the tool's imports (before any main() runs).

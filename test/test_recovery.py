@@ -319,3 +319,124 @@ def test_sqlite3_bag_not_closed_read_as_sqlite_recovers_it(tmp_path):
     assert 'killed.db3-wal' in recovery.line()
     assert tree_hash(bag) == before   # the input as it was; the copy is gone
     assert not list(Path(tempfile.gettempdir()).glob('prr_dynamics_recovery.*'))
+
+
+# ------------------------------------------------------------------ the writer's side
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_flush_keeps_everything_written_and_metadata_current(tmp_path, storage):
+    """After a flush, the files as a kill leaves them hold every message; metadata is rosbags'."""
+    import yaml
+    from prr_dynamics_ros.io.bag_writer import BagWriter, offered_qos
+    from rosbags.interfaces import QosDurability
+    bag = tmp_path / 'rec'
+    writer = BagWriter(bag, storage, fast=None)
+    assert writer.flushes
+    latched = offered_qos(1)._replace(durability=QosDurability.TRANSIENT_LOCAL)
+    topics = [writer.add_topic('/states', JOINT_STATE, 100),
+              writer.add_topic('/note', STRING, qos=[latched])]
+    writer.flush().result()   # metadata early: the topics, no message yet
+    info = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert [t['message_count'] for t in info['topics_with_message_count']] == [0, 0]
+    messages = _topics(trajectory(0.5))
+    merged = sorted((t, k, raw) for k, (_, items) in enumerate(messages.values())
+                    for t, raw in items)
+    for time, k, raw in merged:
+        writer.write_serialized(topics[k], raw, time)
+    writer.flush().result()
+    killed = tmp_path / 'killed'
+    shutil.copytree(bag, killed)   # what a SIGKILL now leaves
+    interim = yaml.safe_load((bag / 'metadata.yaml').read_text())
+    writer.close()
+    assert yaml.safe_load((bag / 'metadata.yaml').read_text()) == interim
+    reader, recovery = bags.open_reader(killed)
+    try:
+        got = [(t, bytes(raw)) for _, t, raw in reader.messages()]
+    finally:
+        reader.close()
+    assert recovery is not None and got == [(t, raw) for t, _, raw in merged]
+
+
+# ------------------------------------------------------------------------- repair_bag
+
+def _qos_by_topic(bag: Path) -> dict[str, list]:
+    with AnyReader([bag]) as reader:
+        return {c.topic: (c.msgtype, c.ext.offered_qos_profiles) for c in reader.connections}
+
+
+def test_repair_bag_writes_a_complete_bag_of_the_recovered_messages(recording, tmp_path):
+    from bag_tools import check_mcap_indexes
+    bag = _broken(recording, tmp_path, 0.6)
+    before = tree_hash(bag)
+    reader, recovery = bags.open_reader(bag)
+    try:
+        recovered = [(c.topic, t, bytes(raw)) for c, t, raw in reader.messages()]
+    finally:
+        reader.close()
+    output = tmp_path / 'repaired'
+    result = run_tool('repair_bag', bag, output)
+    assert result.returncode == 0, result.stderr
+    assert result.stderr == f'repair_bag: warning: {recovery.line()}\n'
+    assert result.stdout.startswith(f'repair_bag: {len(recovered)} messages on 2 topics -> '
+                                    f'{output} (mcap); ')
+    assert tree_hash(bag) == before
+    assert sorted(p.name for p in output.iterdir()) == ['metadata.yaml', 'repaired.mcap']
+    assert _messages(output) == recovered   # rosbags opens it as it is: metadata, summary
+    assert check_mcap_indexes(output / 'repaired.mcap') == len(recovered)
+    assert _qos_by_topic(output) == _qos_by_topic(recording)
+    # a sqlite3 copy, and back: the same messages
+    assert run_tool('repair_bag', output, tmp_path / 'sq', '--storage', 'sqlite3').returncode == 0
+    assert _messages(tmp_path / 'sq') == recovered
+    assert sorted(p.name for p in (tmp_path / 'sq').iterdir()) == ['metadata.yaml', 'sq.db3']
+    result = run_tool('repair_bag', tmp_path / 'sq', tmp_path / 'again')
+    assert result.returncode == 0 and result.stderr == ''
+    assert 'was complete already: copied' in result.stdout
+    assert _messages(tmp_path / 'again') == recovered
+    assert (tmp_path / 'again' / 'again.db3').exists()
+
+
+def test_repair_bag_of_a_killed_sqlite3_recording(tmp_path):
+    bag = tmp_path / 'killed'
+    subprocess.run([sys.executable, '-c', KILLED_SQLITE, str(bag)], check=True,
+                   env=dict(os.environ, PYTHONPATH=str(REPO)))
+    result = run_tool('repair_bag', bag, tmp_path / 'fixed')
+    assert result.returncode == 0, result.stderr
+    assert 'killed.db3 not closed' in result.stderr
+    assert [t for _, t, _ in _messages(tmp_path / 'fixed')] == list(range(1000, 1500))
+
+
+@pytest.mark.parametrize('case, code, text', [
+    ('missing', 1, 'does not exist'),
+    ('exists', 1, 'exists (use --overwrite to replace it)'),
+    ('inside', 1, 'would overwrite the input bag'),
+    ('no directory', 1, 'does not exist'),
+    ('garbage', 1, 'cannot read bag'),
+    ('usage', 2, 'usage: repair_bag'),
+])
+def test_repair_bag_refuses_bad_input(recording, tmp_path, case, code, text):
+    source, output, extra = recording, tmp_path / 'out', []
+    if case == 'missing':
+        source = tmp_path / 'nowhere'
+    elif case == 'exists':
+        output.mkdir()
+        (output / 'keep.txt').write_text('keep')
+    elif case == 'inside':
+        source = _broken(recording, tmp_path, 0.5)
+        output = source / 'out'
+    elif case == 'no directory':
+        output = tmp_path / 'no' / 'out'
+    elif case == 'garbage':
+        source = tmp_path / 'garbage.mcap'
+        source.write_bytes(b'not an mcap file at all')
+    elif case == 'usage':
+        extra = ['--storage', 'zip']
+    result = run_tool('repair_bag', source, output, *extra)
+    assert result.returncode == code and text in result.stderr, result.stderr
+    assert 'Traceback' not in result.stderr
+    if case == 'exists':
+        assert [p.name for p in output.iterdir()] == ['keep.txt']
+        assert run_tool('repair_bag', source, output, '--overwrite').returncode == 0
+        assert _messages(output) == _messages(recording)
+    else:
+        assert not output.exists()
+    assert not list(tmp_path.glob('.out.*'))   # no temporary left

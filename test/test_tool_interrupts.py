@@ -35,7 +35,7 @@ def run(tool: str, args: list, signal_name: str = 'INT') -> subprocess.Completed
                                                      ('TERM', 143, 'terminated')])
 @pytest.mark.parametrize('tool', ['process_bag', 'process_bag --output-dir', 'plot_dynamics',
                                   'compare_effort', 'identify_friction', 'identify_dynamics',
-                                  'symbolic'])
+                                  'symbolic', 'repair_bag'])
 def test_a_stop_signal_inside_a_library_exec(tmp_path, bag, tool, signal_name, code, word):
     out = tmp_path / 'out'
     out.mkdir()
@@ -56,6 +56,7 @@ def test_a_stop_signal_inside_a_library_exec(tmp_path, bag, tool, signal_name, c
         'identify_dynamics': ([bag, '--urdf', REPO / 'urdf' / 'prr.urdf', '--gravity', -9.81, 0,
                                0, '--output', target.with_suffix('.yaml')], '; nothing written'),
         'symbolic': (['--output', target.with_suffix('.md')], '; nothing written'),
+        'repair_bag': ([bag, target], '; nothing written'),
     }[tool]
     result = run(name, args, signal_name)
     assert result.returncode == code, result.stderr

@@ -249,20 +249,24 @@ class BagWriter:
         self._sync: Future | None = None
 
     def add_topic(self, topic: str, msgtype: str, qos_depth: int = OUTPUT_QOS_DEPTH,
-                  qos: Sequence[Qos] = ()) -> Connection:
+                  qos: Sequence[Qos] | None = None, typestore: Any = None) -> Connection:
         """
         Register ``topic`` of type ``msgtype`` (e.g. ``sensor_msgs/msg/JointState``).
 
         Its offered QoS profiles are ``qos`` if given (e.g. those of a
-        recording the messages come from), else :func:`offered_qos` of
-        ``qos_depth``.
+        recording the messages come from, none if empty), else
+        :func:`offered_qos` of ``qos_depth``.  Its message definition and
+        type hash come from ``typestore`` (e.g. a bag reader's; default:
+        Jazzy's, :func:`message_definition`).
         """
         writer = self._open()
         try:
-            msgdef, rihs01 = message_definition(msgtype)
+            msgdef, rihs01 = (message_definition(msgtype) if typestore is None else
+                              (typestore.generate_msgdef(msgtype, ros_version=2)[0],
+                               typestore.hash_rihs01(msgtype)))
             connection = writer.add_connection(
                 topic, msgtype, msgdef=msgdef, rihs01=rihs01,
-                offered_qos_profiles=list(qos) or [offered_qos(qos_depth)])
+                offered_qos_profiles=[offered_qos(qos_depth)] if qos is None else list(qos))
         except _FAILURES as error:
             raise RecordingError(f'cannot add {topic} to bag {os.fspath(self.path)}: '
                                  f'{_describe(error)}') from None

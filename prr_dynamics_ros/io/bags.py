@@ -626,7 +626,7 @@ class DynamicsBagWriter:
         try:
             self._bag = BagWriter(path, storage, fast=fast is not False)
             self._input = self._bag.add_topic(input_topic, JOINT_STATE_TYPE, INPUT_QOS_DEPTH,
-                                              qos=input_qos)
+                                              qos=list(input_qos) or None)
             self._outputs = [self._bag.add_topic(output_topic(name, namespace), msgtype,
                                                  OUTPUT_QOS_DEPTH)
                              for name, msgtype in output_types(terms)]
