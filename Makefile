@@ -12,7 +12,8 @@ export PYTHONPATH := $(CURDIR)$(if $(PYTHONPATH),:$(PYTHONPATH))
 export MPLBACKEND := Agg
 
 .PHONY: demo test benchmark bench-core bench-urdf bench-process-bag bench-node bench-accuracy \
-	bench-effort bench-fleet bench-identification bench-startup bench-overload clean
+	bench-effort bench-fleet bench-identification bench-startup bench-overload bench-recording \
+	clean
 
 $(STAMP): requirements.txt requirements-test.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -29,7 +30,7 @@ test: $(STAMP)
 # Benchmarks are run by hand; each prints its figures and the ratio to a
 # baseline measured in the same run. `make benchmark` runs all of them.
 benchmark: bench-core bench-urdf bench-process-bag bench-node bench-accuracy bench-effort \
-	bench-fleet bench-identification bench-startup bench-overload
+	bench-fleet bench-identification bench-startup bench-overload bench-recording
 
 bench-core: $(STAMP)
 	$(PY) benchmarks/bench_core.py
@@ -60,6 +61,9 @@ bench-startup: $(STAMP)
 
 bench-overload: $(STAMP)
 	$(PY) benchmarks/bench_overload.py
+
+bench-recording: $(STAMP)
+	$(PY) benchmarks/bench_recording.py
 
 clean:
 	rm -rf $(VENV) build install log output .pytest_cache
