@@ -198,3 +198,25 @@ def test_sigkill_loses_nothing_that_was_flushed(colcon_install, context, process
         (line,) = [line for line in result.stderr.splitlines() if 'warning' in line]
         assert line.startswith('process_bag: warning: recovered ')
         assert 'killed.mcap has no summary or footer' in line
+
+
+def test_without_rosbags_private_api_the_node_warns_and_records(colcon_install, context,
+                                                                processes, peers, tmp_path):
+    """PRR_DYNAMICS_FAST_BAGS=0: one WARN that a crash loses up to a MiB; the bag is whole."""
+    bag = tmp_path / 'public'
+    node = start_node(colcon_install, processes, tmp_path, '-p', f'record_bag:={bag}',
+                      env={'PRR_DYNAMICS_FAST_BAGS': '0'})
+    peer = Peer(context, 'joint_states', '/inverse_dynamics')
+    peers.append(peer)
+    peer.wait_connected()
+    k0 = peer.prime(NAMES, 0)
+    ks = list(range(k0, k0 + 200))
+    peer.send([joint_state(sample(k)[0], NAMES, sample(k)[1], sample(k)[2]) for k in ks],
+              [sample(k)[0] for k in ks])
+    assert (bag / 'metadata.yaml').is_file()   # kept current; the data waits for 1 MiB
+    assert node.stop() == 0
+    warnings = [line for line in node.output().splitlines() if '[WARN]' in line]
+    assert len(warnings) == 1 and 'public rosbags API (PRR_DYNAMICS_FAST_BAGS=0)' in warnings[0]
+    assert 'a crash loses up to the last MiB' in warnings[0]
+    assert len(read_bag(bag)['/joint_states']) == ks[-1] + 1 == _metadata_count(
+        bag, '/joint_states')

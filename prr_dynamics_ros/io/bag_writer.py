@@ -228,11 +228,14 @@ class BagWriter:
         if self.path.exists() or self.path.is_symlink():
             raise RecordingError(f'{os.fspath(self.path)} exists already, not overwriting it')
         kind = Writer
+        #: Which rosbags path writes, in words (and why not the fast one).
+        self.io = 'public rosbags API'
         if fast is not False:   # imported (and probed) only when asked for
             from . import rosbags_fast
+            self.io = rosbags_fast.status(storage)
             if rosbags_fast.available(storage):
                 kind = rosbags_fast.FastWriter
-        #: Whether block writes take the fast path.
+        #: Whether block writes (and flushes) take the fast path.
         self.fast = kind is not Writer
         try:
             self._writer: Writer | None = kind(self.path, version=BAG_VERSION,

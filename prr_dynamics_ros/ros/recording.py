@@ -73,9 +73,8 @@ class Recording:
         """Write metadata.yaml now and flush every :data:`FLUSH_PERIOD` from now on."""
         if not self.bag.flushes:
             self.node.get_logger().warning(
-                f'recording to {self.path}: rosbags\' storage cannot be flushed here (its '
-                'private API is missing: see the log of prr_dynamics_ros.io.rosbags_fast); '
-                'a crash loses up to the last MiB written')
+                f'recording to {self.path} through the {self.bag.io}: rosbags\' storage '
+                'cannot be flushed that way, a crash loses up to the last MiB written')
         self.bag.flush()   # raises RecordingError at the start: the node does not start
         self._flushed_ns = time.monotonic_ns()
         self.flushed = self.messages
