@@ -202,6 +202,15 @@ def bag_metadata(writer: Writer, storage_file: str, numbers: Sequence[int] | Non
     }}
 
 
+def _sync(path: Path) -> None:
+    """Flush a file's or a directory's data from the OS to the disk (``fsync``)."""
+    handle = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(handle)
+    finally:
+        os.close(handle)
+
+
 def _describe(error: BaseException) -> str:
     text = str(error).strip()
     return f'{type(error).__name__}: {text}' if text else type(error).__name__
@@ -372,19 +381,20 @@ class BagWriter:
         return text
 
     def _store(self, text: str) -> None:
-        """Write metadata.yaml atomically, then sync it, the directory and the storage file."""
+        """
+        Sync the storage file, then replace metadata.yaml by ``text`` and sync it.
+
+        In this order, metadata.yaml never counts more than the disk holds.
+        """
+        _sync(self.path / self._storage_file)
         partial = self.path / '.metadata.yaml.partial'
         try:
             partial.write_text(text, encoding='utf-8')
+            _sync(partial)
             os.replace(partial, self.path / 'metadata.yaml')
         finally:
             partial.unlink(missing_ok=True)
-        for path in (self.path / self._storage_file, self.path / 'metadata.yaml', self.path):
-            handle = os.open(path, os.O_RDONLY)
-            try:
-                os.fsync(handle)
-            finally:
-                os.close(handle)
+        _sync(self.path)   # the rename
 
     def _join_sync(self) -> BaseException | None:
         """Wait for the background work to end; return its failure (``None`` if none)."""

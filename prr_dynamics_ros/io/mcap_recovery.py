@@ -11,7 +11,7 @@ the file, a torn record, bytes that are no record (a power cut can leave
 zeros), or the data end record that starts a summary.  A chunk that is cut
 short but uncompressed still gives the complete records at its start.
 
-:meth:`Scan.path` is then a view of the file for rosbags: the complete
+:meth:`Scan.path_view` is then a view of the file for rosbags: the complete
 records (the torn chunk replaced by one of its complete records), then a
 footer without a summary.  rosbags reads any path of its ``RPath``
 protocol (``rosbags.interfaces.typing``), scans an mcap without a
@@ -43,19 +43,19 @@ _CHUNK_HEAD = struct.Struct('<QQQI')   # message start and end time, uncompresse
 _MESSAGE_HEAD = struct.Struct('<HIQ')  # channel, sequence, log time
 
 
-def _decompressor(compression: str) -> Callable[[bytes, int], bytes] | None:
-    """Return the decompression of a chunk's ``compression`` (size known), ``None`` if unknown."""
+def _decompressor(compression: str) -> Callable[[bytes], bytes] | None:
+    """Return the decompression of a chunk's ``compression``; ``None`` if it is unknown."""
     if compression == '':
-        return lambda data, size: data
+        return bytes
     if compression == 'zstd':
         try:
             from compression import zstd   # Python 3.14
         except ImportError:
             from backports import zstd     # what rosbags uses before 3.14
-        return lambda data, size: zstd.decompress(data)
+        return zstd.decompress
     if compression == 'lz4':
         import lz4.frame
-        return lambda data, size: lz4.frame.decompress(data)
+        return lz4.frame.decompress
     return None
 
 
@@ -199,7 +199,7 @@ def _chunk(found: Scan, handle: BinaryIO, offset: int, length: int) -> bool:
         return False
     if available == length and head + stored <= len(body):
         try:
-            data = decompress(bytes(body[head:head + stored]), raw_size)
+            data = decompress(bytes(body[head:head + stored]))
         except Exception as error:   # any codec's error: the chunk is damaged
             found.reason = f'a damaged chunk ({type(error).__name__}: {error})'
             return False
