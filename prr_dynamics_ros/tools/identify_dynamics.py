@@ -43,7 +43,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import yaml
 
-from .cli import add_robot_arguments, robot_from_arguments, Staged, write_outputs
+from .cli import add_robot_arguments, robot_from_arguments, Staged, warner, write_outputs
 from .effort_data import EffortData, load_effort
 from .identify_friction import nest, robot_parameters
 from ..core.errors import ConfigError, UrdfError
@@ -109,7 +109,7 @@ def params_file(parameters: Mapping[str, Any], urdf_path: Path, fit: DynamicsFit
 
 def _recording(bag: Path, topic: str, model: RobotModel, window: float, min_speed: float
                ) -> tuple[EffortData, Equations]:
-    data = load_effort(bag, topic, model, drop_repeated=True)
+    data = load_effort(bag, topic, model, drop_repeated=True, report=warner(PROG))
     try:
         equations = window_equations(model, data.time, data.q, data.qd, data.measured,
                                      window, min_speed)
@@ -323,7 +323,7 @@ def identify(args: argparse.Namespace, staged: Staged) -> None:
         validation.append((data, data.time >= split))
         parts.append(equations.select(equations.start + equations.duration <= split))
     for bag in args.validate:
-        data = load_effort(bag, args.topic, model, drop_repeated=True)
+        data = load_effort(bag, args.topic, model, drop_repeated=True, report=warner(PROG))
         validation.append((data, np.ones(len(data.time), bool)))
     try:
         fit = fit_dynamics(model, stack(parts), args.prior_weight)
