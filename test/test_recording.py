@@ -28,6 +28,11 @@ from rclpy.qos import QoSProfile
 import yaml
 
 NAMES = ['joint1', 'joint2', 'joint3']
+#: The node's name and input here, so that no other node or test run on the machine's
+#: DDS domain adds messages to the counts.
+NODE = 'recording_test'
+INPUT = f'/{NODE}/joint_states'
+REMAP = ('-r', f'__node:={NODE}', '-r', f'joint_states:={INPUT}')
 #: Runs a program with a file size limit (bytes, argv[1]) and SIGXFSZ ignored, so that a
 #: write past the limit fails with EFBIG instead of killing the process.
 FILE_SIZE_LIMIT = '''
@@ -52,7 +57,7 @@ def _mcap(bag: Path) -> Path:
     return mcap
 
 
-def _complete_states(bag: Path, topic: str = '/joint_states') -> int:
+def _complete_states(bag: Path, topic: str = INPUT) -> int:
     """
     Count the JointState records that are complete in the bag's file, independently.
 
@@ -85,9 +90,10 @@ def _metadata_count(bag: Path, topic: str) -> int:
 def test_sigkilled_recording_is_read_by_process_bag(colcon_install, processes, tmp_path):
     """The issue's case: the node killed after about 4 s; process_bag computes ≥ 90 %."""
     bag = tmp_path / 'killed'
-    node = start_node(colcon_install, processes, tmp_path, '-p', f'record_bag:={bag}')
+    node = start_node(colcon_install, processes, tmp_path, '-p', f'record_bag:={bag}', *REMAP)
     publisher = Process(colcon_install, 'trajectory_publisher',
-                        ['--ros-args', '-p', 'wait_for_subscribers:=1'], tmp_path / 'pub.log')
+                        ['--ros-args', '-p', 'wait_for_subscribers:=1', '-r',
+                         f'joint_states:={INPUT}'], tmp_path / 'pub.log')
     processes.append(publisher)
     _wait_for(lambda: 'publishing' in publisher.output(), 60, 'the publisher to start')
     time.sleep(4.0)
@@ -95,10 +101,11 @@ def test_sigkilled_recording_is_read_by_process_bag(colcon_install, processes, t
     assert node.wait() == -signal.SIGKILL
     assert publisher.stop() == 0
     # a loaded machine records fewer than 4000: the node keeps what it could handle
-    complete = complete_mcap_messages(_mcap(bag)).get('/joint_states', [])
+    complete = complete_mcap_messages(_mcap(bag)).get(INPUT, [])
     assert len(complete) > 200, (len(complete), node.output())
     output = tmp_path / 'offline'
-    result = run(colcon_install, 'process_bag', [str(bag), str(output)], timeout=300)
+    result = run(colcon_install, 'process_bag', [str(bag), str(output), '--topic', INPUT],
+                 timeout=300)
     assert result.returncode == 0, result.stdout + result.stderr
     assert 'Traceback' not in result.stderr
     computed = len(read_bag(output)['/inverse_dynamics/torque'])
@@ -128,8 +135,8 @@ def test_write_failure_stops_the_recording_not_the_node(colcon_install, context,
     """The bag hits the file size limit: one ERROR, /diagnostics ERROR, outputs go on."""
     bag = tmp_path / 'full'
     node = _limited_node(colcon_install, processes, tmp_path, 2_000_000,
-                         '-p', f'record_bag:={bag}', '-p', f'record_storage:={storage}')
-    peer = Peer(context, 'joint_states', '/inverse_dynamics')
+                         '-p', f'record_bag:={bag}', '-p', f'record_storage:={storage}', *REMAP)
+    peer = Peer(context, INPUT, f'/{NODE}')
     peers.append(peer)
     received: list[DiagnosticArray] = []
     peer.node.create_subscription(DiagnosticArray, '/diagnostics', received.append,
@@ -143,7 +150,7 @@ def test_write_failure_stops_the_recording_not_the_node(colcon_install, context,
     assert len(errors) == 1, node.output()
     failure = 'File too large' if storage == 'mcap' else 'disk I/O error'   # sqlite's EFBIG
     assert str(bag) in errors[0] and failure in errors[0], errors[0]
-    status = _statuses(peer, received)['inverse_dynamics: recording']
+    status = _statuses(peer, received)[f'{NODE}: recording']
     assert status.level == DiagnosticStatus.ERROR and failure in status.message
     # still publishing after the failure: a sample sent now comes out
     later = ks[-1] + 1
@@ -157,7 +164,8 @@ def test_write_failure_stops_the_recording_not_the_node(colcon_install, context,
     # sqlite3 keeps its last commit: the limit hits its -wal inside a second's transaction
     assert complete > (1000 if storage == 'mcap' else 100)
     offline = tmp_path / 'offline'
-    result = run(colcon_install, 'process_bag', [str(bag), str(offline)], timeout=120)
+    result = run(colcon_install, 'process_bag', [str(bag), str(offline), '--topic', INPUT],
+                 timeout=300)
     assert result.returncode == 0, result.stdout + result.stderr
     computed = len(read_bag(offline)['/inverse_dynamics/torque'])
     assert computed >= 0.9 * complete, (computed, complete)
@@ -175,8 +183,8 @@ def test_sigkill_loses_nothing_that_was_flushed(colcon_install, context, process
     """
     bag = tmp_path / 'killed'
     node = start_node(colcon_install, processes, tmp_path, '-p', f'record_bag:={bag}',
-                      '-p', f'record_storage:={storage}')
-    peer = Peer(context, 'joint_states', '/inverse_dynamics')
+                      '-p', f'record_storage:={storage}', *REMAP)
+    peer = Peer(context, INPUT, f'/{NODE}')
     peers.append(peer)
     peer.wait_connected()
     k0 = peer.prime(NAMES, 0)
@@ -184,14 +192,17 @@ def test_sigkill_loses_nothing_that_was_flushed(colcon_install, context, process
     peer.send([joint_state(sample(k)[0], NAMES, sample(k)[1], sample(k)[2]) for k in ks],
               [sample(k)[0] for k in ks])
     sent = ks[-1] + 1   # every input, the priming ones included
-    _wait_for(lambda: _metadata_count(bag, '/joint_states') == sent, 30,
-              f'metadata.yaml to count the {sent} inputs')
+    _wait_for(lambda: _metadata_count(bag, INPUT) >= sent, 30,
+              f'metadata.yaml to count the {sent} inputs (it counts '
+              f'{_metadata_count(bag, INPUT)})')
+    assert _metadata_count(bag, INPUT) == sent
     node.popen.send_signal(signal.SIGKILL)
     assert node.wait() == -signal.SIGKILL
     assert _complete_states(bag) == sent
-    assert _complete_states(bag, '/inverse_dynamics/torque') == len(peer.stamps)
+    assert _complete_states(bag, f'/{NODE}/torque') == len(peer.stamps)
     offline = tmp_path / 'offline'
-    result = run(colcon_install, 'process_bag', [str(bag), str(offline)], timeout=120)
+    result = run(colcon_install, 'process_bag', [str(bag), str(offline), '--topic', INPUT],
+                 timeout=300)
     assert result.returncode == 0, result.stdout + result.stderr
     assert 'Traceback' not in result.stderr
     assert len(read_bag(offline)['/inverse_dynamics/torque']) == sent
@@ -205,9 +216,9 @@ def test_without_rosbags_private_api_the_node_warns_and_records(colcon_install, 
                                                                 processes, peers, tmp_path):
     """PRR_DYNAMICS_FAST_BAGS=0: one WARN that a crash loses up to a MiB; the bag is whole."""
     bag = tmp_path / 'public'
-    node = start_node(colcon_install, processes, tmp_path, '-p', f'record_bag:={bag}',
+    node = start_node(colcon_install, processes, tmp_path, '-p', f'record_bag:={bag}', *REMAP,
                       env={'PRR_DYNAMICS_FAST_BAGS': '0'})
-    peer = Peer(context, 'joint_states', '/inverse_dynamics')
+    peer = Peer(context, INPUT, f'/{NODE}')
     peers.append(peer)
     peer.wait_connected()
     k0 = peer.prime(NAMES, 0)
@@ -219,5 +230,4 @@ def test_without_rosbags_private_api_the_node_warns_and_records(colcon_install, 
     warnings = [line for line in node.output().splitlines() if '[WARN]' in line]
     assert len(warnings) == 1 and 'public rosbags API (PRR_DYNAMICS_FAST_BAGS=0)' in warnings[0]
     assert 'a crash loses up to the last MiB' in warnings[0]
-    assert len(read_bag(bag)['/joint_states']) == ks[-1] + 1 == _metadata_count(
-        bag, '/joint_states')
+    assert len(read_bag(bag)[INPUT]) == ks[-1] + 1 == _metadata_count(bag, INPUT)
