@@ -132,7 +132,7 @@ def _statuses(peer: Peer, received: list, timeout: float = 10.0) -> dict:
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
 def test_write_failure_stops_the_recording_not_the_node(colcon_install, context, processes,
                                                         peers, tmp_path, storage):
-    """The bag hits the file size limit: one ERROR, /diagnostics ERROR, outputs go on."""
+    """The bag hits the file size limit: one ERROR, /diagnostics ERROR, outputs go on; exit 1."""
     bag = tmp_path / 'full'
     node = _limited_node(colcon_install, processes, tmp_path, 2_000_000,
                          '-p', f'record_bag:={bag}', '-p', f'record_storage:={storage}', *REMAP)
@@ -156,7 +156,7 @@ def test_write_failure_stops_the_recording_not_the_node(colcon_install, context,
     later = ks[-1] + 1
     peer.send([joint_state(sample(later)[0], NAMES, sample(later)[1], sample(later)[2])],
               [sample(later)[0]])
-    assert node.stop() == 0
+    assert node.stop() == 1   # its bag is not complete
     output = node.output()
     assert 'Traceback' not in output and 'FATAL' not in output, output
     assert len([line for line in output.splitlines() if '[ERROR]' in line]) == 1, output

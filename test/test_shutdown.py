@@ -261,14 +261,16 @@ def generate_launch_description():
     assert 'process has finished cleanly' in output, output
 
 
-def test_a_bag_that_cannot_be_closed_ends_the_node_with_one_fatal_line(
+def test_a_bag_that_cannot_be_written_ends_the_node_with_one_line_and_exit_1(
         colcon_install, context, feeders, processes, tmp_path):
     """
-    The recording's directory removed while the node runs: closing the bag fails at SIGINT.
+    The recording's directory removed while the node runs: its bag cannot be written.
 
-    The node still shuts its executor, itself and rclpy down (they came after
-    the bag's close and were skipped when it raised), says why in one FATAL
-    line, without a traceback, and exits 1.
+    The recording's next flush (every second) or, if SIGINT comes first,
+    closing the bag finds it: one ERROR line (the recording stops, the node
+    goes on) or one FATAL line at the close.  Either way the node still
+    shuts its executor, itself and rclpy down, without a traceback, and
+    exits 1: its bag is not complete.
     """
     run = Run.start(colcon_install, tmp_path, 'unclosable', feeders['1khz'], processes)
     run.wait_flowing(context)
@@ -278,5 +280,5 @@ def test_a_bag_that_cannot_be_closed_ends_the_node_with_one_fatal_line(
     output = run.process.output()
     assert code == 1, output
     assert 'Traceback' not in output, output
-    fatal = [line for line in output.splitlines() if 'FATAL' in line]
-    assert len(fatal) == 1 and f'cannot write bag {run.bag}' in fatal[0], output
+    said = [line for line in output.splitlines() if 'FATAL' in line or '[ERROR]' in line]
+    assert len(said) == 1 and f'cannot write bag {run.bag}' in said[0], output

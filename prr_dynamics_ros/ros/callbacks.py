@@ -42,10 +42,9 @@ import time
 import traceback
 from typing import Any, Callable
 
-from ..io.bag_writer import RecordingError
-
-#: Errors that stop the node: no memory left, or its bag can no longer be written.
-FATAL: tuple[type[BaseException], ...] = (MemoryError, RecordingError)
+#: Errors that stop the node: no memory left.  A bag that can no longer be written stops
+#: the recording, not the node (:mod:`.recording`).
+FATAL: tuple[type[BaseException], ...] = (MemoryError,)
 #: Messages processed per executor task while a backlog waits.
 BATCH = 16
 #: A message that comes sooner than this after the node finished the previous one [ns] was

@@ -606,7 +606,10 @@ def main(args: Sequence[str] | None = None) -> int:
     On the signal the callback in progress completes, then the bag is closed,
     the node destroyed and rclpy shut down (:mod:`.shutdown`).  An error that
     stops the node (:data:`.callbacks.FATAL`), or a bag that cannot be
-    closed, is one FATAL line and exit 1, after the same shutdown.
+    closed, is one FATAL line and exit 1, after the same shutdown.  A
+    recording stopped by a write failure while the node ran (its ERROR line
+    said so then, :mod:`.recording`) ends the node with exit 1 too: its bag
+    is not complete.
     """
     with shutdown.StopRequest() as stop:
         node = shutdown.start_node('inverse_dynamics_node', NODE_NAME, args,
@@ -632,6 +635,8 @@ def main(args: Sequence[str] | None = None) -> int:
         finally:
             try:
                 logger.info(node.close())
+                if node.started and node.recording is not None and node.recording.failure:
+                    code = 1
             except RecordingError as error:
                 logger.fatal(str(error))
                 code = 1

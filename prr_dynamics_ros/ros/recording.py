@@ -119,7 +119,12 @@ class Recording:
             'of it)')
 
     def close(self) -> str:
-        """Finish the bag (index, summary, metadata.yaml); return what was recorded, in words."""
+        """
+        Finish the bag (index, summary, metadata.yaml); return what was recorded, in words.
+
+        Raises :class:`RecordingError` if it cannot be finished (what was
+        flushed stays readable); after a write failure it says so.
+        """
         bag, self.bag = self.bag, None
         if self._timer is not None:
             self._timer.cancel()
@@ -130,8 +135,7 @@ class Recording:
             bag.close()
         except RecordingError as error:
             self.failure = str(error)
-            self.node.get_logger().error(f'recording not closed: {error}')
-            return f'recording {self.path} not closed: {error}'
+            raise
         return f'closed bag {self.path}: {bag.counts}'
 
     def status(self) -> tuple[bool, str, dict[str, str]]:
