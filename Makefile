@@ -13,6 +13,7 @@ export MPLBACKEND := Agg
 
 .PHONY: demo test benchmark bench-core bench-urdf bench-process-bag bench-node bench-accuracy \
 	bench-effort bench-fleet bench-identification bench-startup bench-overload bench-excitation \
+	bench-recording \
 	clean
 
 $(STAMP): requirements.txt requirements-test.txt
@@ -30,7 +31,7 @@ test: $(STAMP)
 # Benchmarks are run by hand; each prints its figures and the ratio to a
 # baseline measured in the same run. `make benchmark` runs all of them.
 benchmark: bench-core bench-urdf bench-process-bag bench-node bench-accuracy bench-effort \
-	bench-fleet bench-identification bench-startup bench-overload bench-excitation
+	bench-fleet bench-identification bench-startup bench-overload bench-excitation bench-recording
 
 bench-core: $(STAMP)
 	$(PY) benchmarks/bench_core.py
@@ -65,6 +66,9 @@ bench-overload: $(STAMP)
 
 bench-excitation: $(STAMP)
 	$(PY) benchmarks/bench_excitation.py
+
+bench-recording: $(STAMP)
+	$(PY) benchmarks/bench_recording.py
 
 clean:
 	rm -rf $(VENV) build install log output .pytest_cache

@@ -36,6 +36,7 @@ setup(
             'identify_dynamics = prr_dynamics_ros.entry:identify_dynamics',
             'excitation_trajectory = prr_dynamics_ros.entry:excitation_trajectory',
             'identify_payload = prr_dynamics_ros.entry:identify_payload',
+            'repair_bag = prr_dynamics_ros.entry:repair_bag',
         ],
     },
 )

@@ -86,6 +86,7 @@ compare_effort = _entry('prr_dynamics_ros.tools.compare_effort', 'compare_effort
 identify_friction = _entry('prr_dynamics_ros.tools.identify_friction', 'identify_friction')
 identify_dynamics = _entry('prr_dynamics_ros.tools.identify_dynamics', 'identify_dynamics')
 identify_payload = _entry('prr_dynamics_ros.tools.identify_payload', 'identify_payload')
+repair_bag = _entry('prr_dynamics_ros.tools.repair_bag', 'repair_bag')
 dynamics_table = _entry('prr_dynamics_ros.tools.dynamics_table', 'dynamics_table')
 symbolic = _entry('prr_dynamics_ros.tools.symbolic', 'symbolic')
 excitation_trajectory = _entry('prr_dynamics_ros.tools.excitation_trajectory',

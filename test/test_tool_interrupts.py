@@ -35,7 +35,8 @@ def run(tool: str, args: list, signal_name: str = 'INT') -> subprocess.Completed
                                                      ('TERM', 143, 'terminated')])
 @pytest.mark.parametrize('tool', ['process_bag', 'process_bag --output-dir', 'plot_dynamics',
                                   'compare_effort', 'identify_friction', 'identify_dynamics',
-                                  'identify_payload', 'symbolic', 'excitation_trajectory'])
+                                  'identify_payload', 'symbolic', 'excitation_trajectory',
+                                  'repair_bag'])
 def test_a_stop_signal_inside_a_library_exec(tmp_path, bag, tool, signal_name, code, word):
     out = tmp_path / 'out'
     out.mkdir()
@@ -60,6 +61,7 @@ def test_a_stop_signal_inside_a_library_exec(tmp_path, bag, tool, signal_name, c
         'symbolic': (['--output', target.with_suffix('.md')], '; nothing written'),
         'excitation_trajectory': (['--duration', '1', '--output', target.with_suffix('.csv')],
                                   '; nothing written'),
+        'repair_bag': ([bag, target], '; nothing written'),
     }[tool]
     result = run(name, args, signal_name)
     assert result.returncode == code, result.stderr
