@@ -196,6 +196,9 @@ class Drop(enum.IntEnum):
     far behind to take it (its backlog of input was full: the oldest waiting
     message is dropped), and ``INTERNAL_ERROR``, a sample whose processing
     raised an unexpected exception (logged with its type and message).
+    ``HELD`` (live): a sample whose values all repeat the sample's before on
+    a new stamp while the joints move (a driver that re-sends its last
+    values when no new ones came): its stamp is not the time of its values.
     """
 
     OK = 0
@@ -208,6 +211,7 @@ class Drop(enum.IntEnum):
     NOT_FINITE_RESULT = 7
     OVERLOAD = 8
     INTERNAL_ERROR = 9
+    HELD = 10
 
     @property
     def reason(self) -> str:
@@ -226,6 +230,7 @@ _REASONS = {
     Drop.NOT_FINITE_RESULT: 'non-finite result',
     Drop.OVERLOAD: 'overload',
     Drop.INTERNAL_ERROR: 'internal error',
+    Drop.HELD: 'held sample',
 }
 #: Every reason a sample is dropped, in the order summaries list them.
 DROP_REASONS: tuple[Drop, ...] = tuple(d for d in Drop if d is not Drop.OK)

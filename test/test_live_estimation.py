@@ -225,3 +225,63 @@ def test_the_kalman_filters_first_samples_import_nothing():
     out = subprocess.run([sys.executable, '-c', FIRST_SAMPLES.format(repo=str(REPO))],
                          capture_output=True, text=True, check=True).stdout
     assert out.strip() == '[]'
+
+
+def _held_stream(fraction: float, seed: int = 3):
+    """The report trajectory with a ``fraction`` of messages repeating the one before."""
+    t = np.arange(0.0, 2 * math.pi, 1e-3)
+    q, qd, qdd = report_trajectory(t)
+    sent_q, sent_qd = q.copy(), qd.copy()
+    repeat = np.flatnonzero(np.random.default_rng(seed).random(len(t)) < fraction)
+    for k in repeat[repeat > 0]:    # in order: a run of held samples repeats one sample
+        sent_q[k], sent_qd[k] = sent_q[k - 1], sent_qd[k - 1]
+    held = np.zeros(len(t), bool)
+    held[repeat[repeat > 0]] = True
+    return t, q, qd, qdd, sent_q, sent_qd, held
+
+
+@pytest.mark.parametrize('estimator, bound', [('kalman', 0.03), ('finite_difference', 0.02)])
+@pytest.mark.parametrize('velocities', [True, False])
+def test_held_samples_are_dropped_not_taken_as_a_stop(estimator, bound, velocities):
+    # A driver that re-sends its last values on a new stamp when no new ones came: taken as
+    # measurements, each such sample is a stop and a restart of the motion (torque errors of
+    # 150-400 % of the peak with the Kalman filter).  A sample whose values all equal the
+    # sample's before while the joints move is dropped ('held sample'); the others keep the
+    # clean bound of test_clean_report_trajectory_after_warm_up (the differences: the O(h)
+    # of the double difference over the uneven steps around a dropped sample).
+    model = load_robot()
+    t, q, qd, qdd, sent_q, sent_qd, held = _held_stream(0.03)
+    exact = model.inverse_dynamics(q, qd, qdd).torque
+    peak = np.abs(exact).max(0)
+    pipeline = LivePipeline(model, estimator=estimator)
+    worst, dropped = np.zeros(3), []
+    for k in range(len(t)):
+        result = pipeline.process(T0 + k * 1_000_000, NAMES, sent_q[k].tolist(),
+                                  sent_qd[k].tolist() if velocities else [])
+        if result is Drop.HELD:
+            dropped.append(k)
+        elif result is not None and t[k] >= 0.3:
+            worst = np.maximum(worst, np.abs(np.array(result.terms['torque']) - exact[k]))
+    moving = held & (np.abs(qd).max(1) * 1e-3 > 3 * REVOLUTE_RESOLUTION)
+    assert set(np.flatnonzero(moving)) <= set(dropped) <= set(np.flatnonzero(held))
+    assert pipeline.dropped[Drop.HELD] == len(dropped) > 100
+    assert np.all(worst / peak <= bound), worst / peak
+
+
+def test_repeated_values_at_rest_or_slow_are_not_held_samples():
+    # At rest, or slower than an encoder count per period, equal values are what the
+    # encoders read: every sample is used.  A joint that stops dead between two samples
+    # loses at most a few samples (HELD_LIMIT) before its stop is taken.
+    model = load_robot()
+    pipeline = LivePipeline(model, estimator='kalman')
+    quantum = REVOLUTE_RESOLUTION
+    for k in range(2000):
+        slow = quantum * math.floor(0.4 * k)     # 0.4 encoder counts per period
+        pipeline.process(T0 + k * 1_000_000, NAMES, [0.5, slow, 0.1], [])
+    assert pipeline.dropped[Drop.HELD] == 0 and pipeline.processed == 2000 - 4   # warm-up
+    stop = LivePipeline(model, estimator='kalman')
+    for k in range(2000):
+        position = 0.5 * min(k, 1000) * 1e-3          # 0.5 rad/s, then stopped dead
+        stop.process(T0 + k * 1_000_000, NAMES, [position, 0.0, 0.0], [])
+    assert 1 <= stop.dropped[Drop.HELD] <= 3
+    assert stop.processed == 2000 - 4 - stop.dropped[Drop.HELD]

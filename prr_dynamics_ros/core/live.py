@@ -43,6 +43,14 @@ from .model import RobotModel
 from ..schema import Drop, DROP_REASONS, TERM_NAMES
 
 
+#: A sample that repeats the one before is held when, at the rate of the last step between
+#: two used samples, a joint moves this many encoder counts over its step: slower, equal
+#: readings are the encoder's quantisation.
+HELD_COUNTS = 2.0
+#: Held samples dropped in a row at most: a longer run is a stop.
+HELD_LIMIT = 3
+
+
 class LiveSample:
     """
     Inverse dynamics at one input sample, in model joint order.
@@ -100,6 +108,15 @@ class LivePipeline:
     With a stage, effort arrays of the wrong length and NaN/inf efforts drop
     the sample too; a sample without efforts is used, with no τ_ext (and the
     observer restarts).
+
+    A held sample, whose positions, velocities and efforts all equal the
+    sample's before while the joints moved, at the last step's rate, by at
+    least :data:`HELD_COUNTS` encoder counts (``position_resolution``) over
+    its step (the measured positions say so, not the estimators, whose
+    errors would otherwise feed on what they drop), is dropped (``held
+    sample``): a driver re-sent its last values on a new stamp.  Taken as
+    measurements, each would be a stop and a restart of the motion.  At
+    most :data:`HELD_LIMIT` in a row are dropped: then the joints did stop.
     """
 
     def __init__(self, model: RobotModel, max_gap: float = 0.5,
@@ -118,16 +135,17 @@ class LivePipeline:
         self.external = external
         self._kalman: FloatKalman | None = None
         self._low_pass: LowPass | None = None
+        resolution = options.get('position_resolution', encoder_resolution(
+            [joint.type for joint in model.chain.joints]))
+        self._resolution = per_joint('position_resolution', resolution, model.dof).tolist()
         if estimator == 'kalman':
             known = {'position_resolution', 'velocity_noise', 'snap_noise', 'stamp_jitter'}
             if set(options) - known:
                 raise ValueError(f'unknown kalman options: {sorted(set(options) - known)}; '
                                  f'known: {sorted(known)}')
             dof = model.dof
-            resolution = options.get('position_resolution', encoder_resolution(
-                [joint.type for joint in model.chain.joints]))
             self._kalman = FloatKalman(
-                per_joint('position_resolution', resolution, dof).tolist(),
+                self._resolution,
                 per_joint('velocity_noise', options.get('velocity_noise', VELOCITY_NOISE),
                           dof).tolist(),
                 per_joint('snap_noise', options.get('snap_noise', SNAP_NOISE), dof).tolist(),
@@ -141,6 +159,9 @@ class LivePipeline:
         self._acceleration = FloatBackwardDifference(acceleration_cutoff)
         self._measured: bool | None = None
         self._last_stamp: int | None = None
+        self._last: tuple[list[float], list[float] | None, list[float] | None] | None = None
+        self._rate: list[float] = []   # |Δq|/Δt of the last step between used samples [1/ns]
+        self._held = 0
         self._names: list[str] | None = None
         self._index: list[int] = []
         self.dropped = dict.fromkeys(DROP_REASONS, 0)
@@ -174,6 +195,7 @@ class LivePipeline:
 
     def restart(self) -> None:
         """Forget the estimators' history (the stamp order is kept)."""
+        self._rate = []
         self._velocity.reset()
         self._acceleration.reset()
         if self._kalman is not None:
@@ -182,6 +204,17 @@ class LivePipeline:
             self._low_pass.reset()
         if self.external is not None:
             self.external.reset()
+
+    def _repeats(self, q: list[float], qd: list[float] | None,
+                 effort: list[float] | None, step_ns: int) -> bool:
+        """Tell whether the sample is a held one (the class docstring), counting the run."""
+        if (self._last != (q, qd, effort) or self._held >= HELD_LIMIT
+                or not any(rate * step_ns >= HELD_COUNTS * resolution
+                           for rate, resolution in zip(self._rate, self._resolution))):
+            self._held = 0
+            return False
+        self._held += 1
+        return True
 
     def process(self, stamp_ns: int, names: Sequence[str], position: Sequence[float],
                 velocity: Sequence[float], effort: Sequence[float] = (),
@@ -223,11 +256,17 @@ class LivePipeline:
         if last is not None:
             if stamp_ns <= last:
                 return self._drop(Drop.NON_INCREASING_STAMP)
+            if self._repeats(q, qd, tau_measured, stamp_ns - last):
+                return self._drop(Drop.HELD)
             if stamp_ns - last > self.max_gap_ns or measured != self._measured:
                 self.restarts += 1
                 self.restart()
+        if self._last is not None and last is not None:
+            step = stamp_ns - last
+            self._rate = [abs(a - b) / step for a, b in zip(q, self._last[0])]
         self._last_stamp = stamp_ns
         self._measured = measured
+        self._last = (q, qd, tau_measured)
         if self._kalman is not None:
             estimate = self._kalman.update(stamp_ns, q, qd)
             if estimate is None:
