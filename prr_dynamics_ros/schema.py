@@ -196,9 +196,10 @@ class Drop(enum.IntEnum):
     far behind to take it (its backlog of input was full: the oldest waiting
     message is dropped), and ``INTERNAL_ERROR``, a sample whose processing
     raised an unexpected exception (logged with its type and message).
-    ``HELD`` (live): a sample whose values all repeat the sample's before on
-    a new stamp while the joints move (a driver that re-sends its last
-    values when no new ones came): its stamp is not the time of its values.
+    ``HELD``: a sample whose values all repeat the sample's before on a new
+    stamp while the joints move (a driver that sends its last values again
+    when no new ones came; :mod:`.core.estimation.held`): its stamp is not
+    the time of its values.
     """
 
     OK = 0

@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 from scipy.linalg import solve_discrete_lyapunov
 
+from prr_dynamics_ros.core.effort.external import ExternalTorqueStage
+from prr_dynamics_ros.core.estimation.held import HeldSamples
 from prr_dynamics_ros.core.estimation.live import FloatKalman, kalman_gain
 from prr_dynamics_ros.core.estimation.settings import DEFAULT_ESTIMATOR, SNAP_NOISE
 from prr_dynamics_ros.core.live import LivePipeline, LiveSample
@@ -228,7 +230,7 @@ def test_the_kalman_filters_first_samples_import_nothing():
 
 
 def _held_stream(fraction: float, seed: int = 3):
-    """The report trajectory with a ``fraction`` of messages repeating the one before."""
+    """Return the report trajectory with a ``fraction`` of messages repeating the one before."""
     t = np.arange(0.0, 2 * math.pi, 1e-3)
     q, qd, qdd = report_trajectory(t)
     sent_q, sent_qd = q.copy(), qd.copy()
@@ -285,3 +287,43 @@ def test_repeated_values_at_rest_or_slow_are_not_held_samples():
         stop.process(T0 + k * 1_000_000, NAMES, [position, 0.0, 0.0], [])
     assert 1 <= stop.dropped[Drop.HELD] <= 3
     assert stop.processed == 2000 - 4 - stop.dropped[Drop.HELD]
+
+
+def test_offline_held_samples_are_the_live_ones():
+    # One rule, two forms: the live pipeline's (one sample at a time) and HeldSamples'
+    # (vectorised, over chunks of any size).  A stream with every case: held runs of 1-5
+    # while moving, slow quantised motion, a dead stop, a long gap, velocities that come
+    # and go, efforts repeated or not.
+    model = load_robot()
+    rng = np.random.default_rng(11)
+    quantum = REVOLUTE_RESOLUTION
+    count = 6000
+    t = np.cumsum(rng.uniform(0.8e-3, 1.2e-3, count))
+    t[3000:] += 0.7                                    # a gap longer than max_gap (0.5 s)
+    speed = np.where(t < 2.0, 1.0, np.where(t < 4.0, 0.02, 0.0))   # moving, slow, stopped
+    q = quantum * np.floor(np.cumsum(speed * np.diff(t, prepend=0.0))[:, None]
+                           * [[1.0, -0.5, 2.0]] / quantum)
+    qd = np.repeat(speed[:, None], 3, axis=1)
+    effort = rng.normal(size=(count, 3))
+    starts = np.flatnonzero(rng.random(count) < 0.03)
+    for start, length in zip(starts, rng.integers(1, 6, len(starts))):
+        for k in range(max(start, 1), min(start + length, count)):
+            q[k], qd[k], effort[k] = q[k - 1], qd[k - 1], effort[k - 1]
+    has = (np.arange(count) // 700) % 3 != 2            # velocities come and go
+    with_effort = (np.arange(count) // 900) % 4 != 3
+    stamps = (T0 + np.round(t * 1e9)).astype(np.int64)
+    stage = ExternalTorqueStage(model, 'total', 'direct')
+    pipeline = LivePipeline(model, estimator='kalman', external=stage,
+                            position_resolution=quantum)
+    live = np.array([pipeline.process(int(stamps[k]), NAMES, q[k].tolist(),
+                                      qd[k].tolist() if has[k] else [],
+                                      effort[k].tolist() if with_effort[k] else [])
+                     is Drop.HELD for k in range(count)])
+    marker = HeldSamples([quantum] * 3, max_gap=0.5)
+    cuts = np.sort(rng.choice(np.arange(1, count), 40, replace=False))
+    offline = np.concatenate([
+        marker.mark(stamps[a:b], q[a:b], qd[a:b], has[a:b],
+                    np.where(with_effort[a:b, None], effort[a:b], np.nan))
+        for a, b in zip([0, *cuts], [*cuts, count])])
+    assert live.sum() > 100 and np.count_nonzero(speed == 0.02) > 1000
+    np.testing.assert_array_equal(offline, live)

@@ -597,3 +597,28 @@ def test_process_bag_writes_the_metadata_of_a_node_recording(colcon_install, tmp
         '/joint_states': (JOINT_STATE, trajectory_messages(trajectory(0.1)))})
     assert run_tool('process_bag', source, tmp_path / 'plain_out').returncode == 0
     assert _topic_metadata(tmp_path / 'plain_out') == offline
+
+
+@pytest.mark.parametrize('estimator', ['finite_difference', 'local_polynomial'])
+def test_held_samples_are_dropped_and_counted(tmp_path, samples, estimator):
+    # Messages that repeat the one before on their own stamp (a driver with nothing new):
+    # estimated through, each is a stop and a restart (torque errors of 10-20 % of the peak
+    # on the samples around it, more on itself); dropped as held samples, the others are
+    # within the bound of the clean recording.  The chunk size splits runs across chunks.
+    names = [MODEL_NAMES[i] for i in ORDER]
+    q, qd = samples.q.copy(), samples.qd.copy()
+    rng = np.random.default_rng(4)
+    held = np.flatnonzero(rng.random(len(q)) < 0.03)
+    held = held[held > 0]
+    for k in held:
+        q[k], qd[k] = q[k - 1], qd[k - 1]
+    messages = [(int(s) + 50_000, serialize(joint_state(int(s), names, a[ORDER], b[ORDER])))
+                for s, a, b in zip(samples.stamp_ns, q, qd)]
+    source = write_bag(tmp_path / 'in', 'mcap', {'/joint_states': (JOINT_STATE, messages)})
+    summary = process(source, tmp_path / 'out', MODEL, estimator=estimator, chunk=97)
+    assert summary.dropped == {'held sample': len(held)}
+    kept = np.setdiff1d(np.arange(len(q)), held)
+    torque = np.array([m.effort for _, _, m in read_bag(tmp_path / 'out')[
+        '/inverse_dynamics/torque']])
+    exact = MODEL.inverse_dynamics(samples.q[kept], samples.qd[kept], samples.qdd[kept]).torque
+    assert (np.abs(torque - exact)[1:-1] / np.abs(exact).max(axis=0)).max() < 1e-3

@@ -36,19 +36,12 @@ import numpy as np
 
 from .dynamics.wrench import wrench_effort
 from .effort.external import ExternalTorqueStage
+from .estimation.held import HELD_COUNTS, HELD_LIMIT
 from .estimation.live import FloatBackwardDifference, FloatKalman, LowPass
 from .estimation.settings import (encoder_resolution, LIVE_METHODS, per_joint, SNAP_NOISE,
                                   STAMP_JITTER, VELOCITY_NOISE)
 from .model import RobotModel
 from ..schema import Drop, DROP_REASONS, TERM_NAMES
-
-
-#: A sample that repeats the one before is held when, at the rate of the last step between
-#: two used samples, a joint moves this many encoder counts over its step: slower, equal
-#: readings are the encoder's quantisation.
-HELD_COUNTS = 2.0
-#: Held samples dropped in a row at most: a longer run is a stop.
-HELD_LIMIT = 3
 
 
 class LiveSample:
@@ -109,14 +102,8 @@ class LivePipeline:
     the sample too; a sample without efforts is used, with no τ_ext (and the
     observer restarts).
 
-    A held sample, whose positions, velocities and efforts all equal the
-    sample's before while the joints moved, at the last step's rate, by at
-    least :data:`HELD_COUNTS` encoder counts (``position_resolution``) over
-    its step (the measured positions say so, not the estimators, whose
-    errors would otherwise feed on what they drop), is dropped (``held
-    sample``): a driver re-sent its last values on a new stamp.  Taken as
-    measurements, each would be a stop and a restart of the motion.  At
-    most :data:`HELD_LIMIT` in a row are dropped: then the joints did stop.
+    Held samples (values a driver sent again on a new stamp) are dropped
+    (``held sample``), by the rule of :mod:`.estimation.held`.
     """
 
     def __init__(self, model: RobotModel, max_gap: float = 0.5,
@@ -138,6 +125,7 @@ class LivePipeline:
         resolution = options.get('position_resolution', encoder_resolution(
             [joint.type for joint in model.chain.joints]))
         self._resolution = per_joint('position_resolution', resolution, model.dof).tolist()
+        self._threshold = [HELD_COUNTS * r for r in self._resolution]
         if estimator == 'kalman':
             known = {'position_resolution', 'velocity_noise', 'snap_noise', 'stamp_jitter'}
             if set(options) - known:
@@ -160,8 +148,10 @@ class LivePipeline:
         self._measured: bool | None = None
         self._last_stamp: int | None = None
         self._last: tuple[list[float], list[float] | None, list[float] | None] | None = None
-        self._rate: list[float] = []   # |Δq|/Δt of the last step between used samples [1/ns]
-        self._held = 0
+        self._previous = 0             # the stamp of the message before [ns]
+        self._rate: list[float] = []   # |Δq|/Δt of the step into the last used sample [1/ns]
+        self._run = 0                  # repeated samples in a row
+        self._moving = False           # whether this run of repeated samples is held
         self._names: list[str] | None = None
         self._index: list[int] = []
         self.dropped = dict.fromkeys(DROP_REASONS, 0)
@@ -195,7 +185,6 @@ class LivePipeline:
 
     def restart(self) -> None:
         """Forget the estimators' history (the stamp order is kept)."""
-        self._rate = []
         self._velocity.reset()
         self._acceleration.reset()
         if self._kalman is not None:
@@ -207,13 +196,17 @@ class LivePipeline:
 
     def _repeats(self, q: list[float], qd: list[float] | None,
                  effort: list[float] | None, step_ns: int) -> bool:
-        """Tell whether the sample is a held one (the class docstring), counting the run."""
-        if (self._last != (q, qd, effort) or self._held >= HELD_LIMIT
-                or not any(rate * step_ns >= HELD_COUNTS * resolution
-                           for rate, resolution in zip(self._rate, self._resolution))):
-            self._held = 0
+        """Tell whether the sample is a held one (:mod:`.estimation.held`), counting the run."""
+        if self._last != (q, qd, effort):
+            self._run = 0
             return False
-        self._held += 1
+        if self._run == 0:   # the run's first repeated sample decides whether it is held
+            self._moving = any(rate * step_ns >= threshold
+                               for rate, threshold in zip(self._rate, self._threshold))
+        self._run += 1
+        if self._run > HELD_LIMIT or not self._moving or step_ns > self.max_gap_ns:
+            self._moving = False   # used: the rest of the run is not held either
+            return False
         return True
 
     def process(self, stamp_ns: int, names: Sequence[str], position: Sequence[float],
@@ -257,13 +250,15 @@ class LivePipeline:
             if stamp_ns <= last:
                 return self._drop(Drop.NON_INCREASING_STAMP)
             if self._repeats(q, qd, tau_measured, stamp_ns - last):
+                self._previous = stamp_ns
                 return self._drop(Drop.HELD)
             if stamp_ns - last > self.max_gap_ns or measured != self._measured:
                 self.restarts += 1
                 self.restart()
-        if self._last is not None and last is not None:
-            step = stamp_ns - last
+        if self._last is not None:
+            step = stamp_ns - self._previous
             self._rate = [abs(a - b) / step for a, b in zip(q, self._last[0])]
+        self._previous = stamp_ns
         self._last_stamp = stamp_ns
         self._measured = measured
         self._last = (q, qd, tau_measured)

@@ -28,6 +28,7 @@ from ..core.effort.external import (EFFORT_KINDS, EXTERNAL_METHODS, ExternalTorq
                                     OFFLINE_METHOD)
 from ..core.effort.observer import OBSERVER_GAIN
 from ..core.errors import ConfigError
+from ..core.estimation.held import HeldSamples
 from ..core.estimation.offline import ChunkedDerivatives
 from ..core.estimation.settings import encoder_resolution, MAX_GAP, OFFLINE_METHODS, VELOCITY_NOISE
 from ..core.model import RobotModel
@@ -167,6 +168,7 @@ def process(source: str | Path, output: str | Path, model: RobotModel, *,
     dof = model.dof
     derivatives = derivative_estimator(model, estimator, max_gap, position_resolution,
                                        velocity_noise)
+    held = HeldSamples(derivatives.position_resolution, max_gap)
     with JointStateBag(source, topic, fast=fast, report=report) as bag:
         summary.recovered = bag.recovery.line() if bag.recovery is not None else ''
         stream = None if effort_kind == 'ignore' else ExternalTorqueStream(
@@ -191,6 +193,7 @@ def process(source: str | Path, output: str | Path, model: RobotModel, *,
                     log_time, raws = item
                     states = decoder.decode(raws)
                     last_stamp = _drop_non_increasing(states, last_stamp)
+                    _drop_held(states, held, stream is not None)
                     kept = states.status == Drop.OK
                     derivatives.push(states.stamp_ns[kept], states.position[kept],
                                      states.velocity[kept], states.has_velocity[kept])
@@ -271,6 +274,14 @@ def _drop_non_increasing(states: JointStates, last: int | None) -> int | None:
     running = np.maximum.accumulate(np.concatenate([[start], stamps]))
     states.status[valid[stamps <= running[:-1]]] = Drop.NON_INCREASING_STAMP
     return int(running[-1])
+
+
+def _drop_held(states: JointStates, held: HeldSamples, efforts: bool) -> None:
+    """Mark the held samples among the kept ones (:mod:`..core.estimation.held`)."""
+    kept = np.flatnonzero(states.status == Drop.OK)
+    marks = held.mark(states.stamp_ns[kept], states.position[kept], states.velocity[kept],
+                      states.has_velocity[kept], states.effort[kept] if efforts else None)
+    states.status[kept[marks]] = Drop.HELD
 
 
 def _too_few(topic: str, source: str | Path, summary: Summary, joint_names: Sequence[str]

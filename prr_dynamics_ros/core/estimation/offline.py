@@ -303,6 +303,8 @@ class ChunkedDerivatives:
         self.dof, self.method = dof, method
         self.max_gap_ns = max_gap * 1e9
         resolution = per_joint('position_resolution', position_resolution, dof)
+        #: The encoder count per joint (rad or m).
+        self.position_resolution = resolution
         noise = per_joint('velocity_noise', velocity_noise, dof)
         self.ratio = resolution ** 2 / 12.0 / noise ** 2  # σ_q² / σ_v² [s²]
         self.half_window, self.degree = half_window, degree
