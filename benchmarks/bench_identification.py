@@ -25,7 +25,9 @@ recording, beside the time of reading it (the bag, the estimator and the
 nominal dynamics, as compare_effort does: the baseline of the same run);
 the live collision detector (the node's LivePipeline, Kalman estimator,
 thresholds 3 N·m proximal, 1.5 and 1 N·m distal) fed the validation
-recording: the fraction of its time flagged with each model.
+trajectory as a driver sends it (runs of lost messages and 3 % held
+samples, as the training recording): the fraction of its time flagged with
+each model.
 
 Run by hand: ``make bench-identification`` or ``python benchmarks/bench_identification.py``.
 """
@@ -96,6 +98,9 @@ def bench(robot: str, train_seconds: float, valid_seconds: float, directory: Pat
         training = label == 'train'
         streams[label] = idata.recording(run, offsets, seed + 7, irregular=training,
                                          held=0.03 if training else 0.0)
+        if not training:   # the live check sees what a real driver sends
+            streams['live'] = idata.recording(run, offsets, seed + 7, irregular=True,
+                                              held=0.03)
         idata.write_recording(directory / label, names, *streams[label])
     nominal = directory / 'nominal.urdf'
     nominal.write_text(idata.cad_urdf(robot, 3, hand_twice=True))
@@ -133,15 +138,16 @@ def bench(robot: str, train_seconds: float, valid_seconds: float, directory: Pat
               f'{"yes" if result["bodies"][j]["consistent"] else "NO":>17}')
     consistent = all(body['consistent'] for body in result['bodies'])
     met = bool(np.all(after <= TARGET)) and consistent
-    flags = {label: live_flagged(robot_model, streams['valid'], thresholds)
+    flags = {label: live_flagged(robot_model, streams['live'], thresholds)
              for label, robot_model in (('nominal', model), ('identified', identified))}
     print(f'  targets: identified ≤ {100 * TARGET:g} % on every joint: '
           f'{bool(np.all(after <= TARGET))} (worst {100 * after.max():.1f} %); nominal '
           f'{100 * before.min():.0f}-{100 * before.max():.0f} %; every body consistent: '
           f'{consistent}')
     print(f'  live collision detector (thresholds {thresholds} N·m) on the validation '
-          f'recording: flagged {100 * flags["nominal"]:.1f} % of the time with the nominal '
-          f'URDF, {100 * flags["identified"]:.1f} % with the identified params file')
+          f'recording (runs of lost messages, 3 % held samples): flagged '
+          f'{100 * flags["nominal"]:.1f} % of the time with the nominal URDF, '
+          f'{100 * flags["identified"]:.1f} % with the identified params file')
     print(f'  identify_dynamics on {train_seconds:g} s at 1 kHz: {seconds:.1f} s wall '
           f'(reading the bag, estimating q̇ and the nominal dynamics alone: {reading:.1f} s, '
           f'ratio {seconds / reading:.1f}); {result["equations_per_joint"]} window '
