@@ -46,9 +46,8 @@ from ..core.model import RobotModel
 from ..io.bag_writer import RecordingError, STORAGES
 from ..io.messages import DecodedJointState, JointStateDecoder, OutputEncoder
 from ..params import robot as robot_source
-from ..params.files import default_config_path, NODE_NAME, read_parameters
+from ..params.files import NODE_NAME
 from ..params.node import EFFORT_SETTINGS, MAX_PAYLOAD_WINDOW, NODE_SETTINGS, RCLPY_PARAMETERS
-from ..params.prr import ROBOT_PARAMETERS
 from ..params.values import at_least, at_most
 from . import (callbacks, description, diagnostics, feedforward, parameters, rclpy_adapter,
                shutdown, wrench_input)
@@ -192,16 +191,11 @@ class InverseDynamicsNode(Node):
         # Parameters are declared here, not from the overrides: rclpy cannot declare an
         # override without a type (an empty list, as in "fixed_joints: []").
         super().__init__(node_name, **kwargs)
-        defaults = read_parameters(default_config_path())
-        defaults.update(NODE_SETTINGS)
-        defaults.update(robot_source.URDF_PARAMETERS)
-        defaults.update(robot_source.PAYLOAD_PARAMETERS)
-        for name in (*ROBOT_PARAMETERS, *NODE_SETTINGS, *robot_source.URDF_PARAMETERS,
-                     *robot_source.PAYLOAD_PARAMETERS):
+        defaults = parameters.declared_defaults()
+        for name, default in defaults.items():
             if not self.has_parameter(name):
                 try:
-                    self.declare_parameter(name, defaults.get(name),
-                                           parameters.descriptor(name))
+                    self.declare_parameter(name, default, parameters.descriptor(name))
                 except InvalidParameterValueException as error:
                     raise ConfigError(f'{name}: {error}') from None
         undeclared, self.overrides_path = rclpy_adapter.undeclared_overrides(

@@ -32,7 +32,8 @@ from rclpy.parameter import Parameter
 
 from ..core.errors import ConfigError
 from ..core.robot.prr import LINKS
-from ..params.node import EFFORT_SETTINGS, MAX_PAYLOAD_WINDOW
+from ..params.files import default_config_path, read_parameters
+from ..params.node import EFFORT_SETTINGS, MAX_PAYLOAD_WINDOW, NODE_SETTINGS
 from ..params.prr import ROBOT_PARAMETERS
 from ..params.robot import PAYLOAD_PARAMETERS, URDF_PARAMETERS
 
@@ -130,6 +131,21 @@ READ_AT_START = ('input_qos_depth', 'output_qos_depth', 'record_bag', 'record_st
                  *EFFORT_SETTINGS)
 #: Parameters whose change rebuilds the robot model.
 MODEL_PARAMETERS = frozenset((*ROBOT_PARAMETERS, *URDF_PARAMETERS, *PAYLOAD_PARAMETERS))
+
+
+def declared_defaults() -> dict[str, Any]:
+    """
+    Every parameter the node declares, in the order it declares them, with its default.
+
+    The robot parameters (defaults from this package's ``config/prr.yaml``,
+    the installed copy for an installed node), the node settings, the URDF
+    and the payload parameters.  rclpy declares its own
+    (:data:`..params.node.RCLPY_PARAMETERS`) besides.
+    """
+    defaults = {**read_parameters(default_config_path()), **NODE_SETTINGS,
+                **URDF_PARAMETERS, **PAYLOAD_PARAMETERS}
+    return {name: defaults.get(name) for name in (*ROBOT_PARAMETERS, *NODE_SETTINGS,
+                                                  *URDF_PARAMETERS, *PAYLOAD_PARAMETERS)}
 
 
 def descriptor(name: str) -> ParameterDescriptor:
