@@ -11,7 +11,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export PYTHONPATH := $(CURDIR)$(if $(PYTHONPATH),:$(PYTHONPATH))
 export MPLBACKEND := Agg
 
-.PHONY: demo test benchmark bench-core bench-urdf bench-process-bag bench-node bench-accuracy \
+.PHONY: demo test doc benchmark bench-core bench-urdf bench-process-bag bench-node bench-accuracy \
 	bench-effort bench-fleet bench-identification bench-startup bench-overload bench-excitation \
 	bench-recording \
 	clean
@@ -27,6 +27,10 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q
+
+# Regenerates the generated parts of doc/: the node's parameter table in doc/node.md.
+doc: $(STAMP)
+	$(PY) -m prr_dynamics_ros.ros.parameter_table --write doc/node.md
 
 # Benchmarks are run by hand; each prints its figures and the ratio to a
 # baseline measured in the same run. `make benchmark` runs all of them.
