@@ -36,7 +36,7 @@ def _page() -> str:
 
 
 def _documented_parameters() -> list[str]:
-    """The parameter names of the table in doc/node.md (its rows' first cells)."""
+    """Return the parameter names of the table in doc/node.md (its rows' first cells)."""
     return re.findall(r'^\| `([^`]+)` \|', parameter_table.embedded(_page()), re.MULTILINE)
 
 
@@ -65,7 +65,7 @@ class Advertised:
 
 
 def _graph(client, condition, timeout: float, executor) -> tuple[list, list]:
-    """The node's topics and services once ``condition`` holds and they stay the same 1 s."""
+    """Return the node's topics and services once ``condition`` holds and they stay 1 s."""
     deadline = time.monotonic() + timeout
     last, since = None, time.monotonic()
     while True:
@@ -120,7 +120,7 @@ def advertised(colcon_install, context, tmp_path_factory) -> Advertised:
 
 
 def _named(name: str, page: str) -> bool:
-    """Whether ``name`` is in the page as itself, relative, or under ``~/``."""
+    """Tell whether ``name`` is in the page as itself, relative, or under ``~/``."""
     forms = [name, name.lstrip('/')]
     if name.startswith(PRIVATE):
         forms.append('~/' + name[len(PRIVATE):])
@@ -129,10 +129,11 @@ def _named(name: str, page: str) -> bool:
 
 def test_every_parameter_of_the_running_node_is_documented(advertised):
     documented = _documented_parameters()
-    assert not set(advertised.parameters) - set(documented), (
-        f'parameters of the running node missing from the table of {PAGE}')
-    assert not set(documented) - set(advertised.parameters), (
-        f'parameters in the table of {PAGE} that the running node does not have')
+    undocumented = sorted(set(advertised.parameters) - set(documented))
+    assert not undocumented, f'parameters of the running node not in the table of {PAGE}: ' \
+        f'{undocumented}'
+    absent = sorted(set(documented) - set(advertised.parameters))
+    assert not absent, f'parameters in the table of {PAGE} that the running node lacks: {absent}'
     assert len(documented) == len(set(documented)), 'a parameter documented twice'
 
 

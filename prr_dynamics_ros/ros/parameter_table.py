@@ -69,7 +69,7 @@ def _type(name: str, value: Any) -> str:
 
 
 def _literal(value: Any) -> str:
-    """A default as a params file writes it."""
+    """Write a default as a params file writes it."""
     if isinstance(value, bool):
         return 'true' if value else 'false'
     if isinstance(value, str):
@@ -84,7 +84,7 @@ def _number(value: float) -> str:
 
 
 def _range(name: str) -> str:
-    """The declared range, as ``ros2 param describe`` gives it ('' for none)."""
+    """Return the declared range, as ``ros2 param describe`` gives it ('' for none)."""
     described = descriptor(name)
     ranges = list(described.integer_range) or list(described.floating_point_range)
     if not ranges:
@@ -102,7 +102,7 @@ def _change(name: str) -> str:
 
 
 def _cell(text: str) -> str:
-    """A description as a table cell (its "read at start" is the change column's)."""
+    """Return a description as a table cell (its "read at start" is the change column's)."""
     for said in (' (read at start)', '; read at start', ' read at start;'):
         text = text.replace(said, '')
     return text.replace('|', '\\|').replace('\n', ' ')
