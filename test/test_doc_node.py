@@ -23,6 +23,7 @@ import rclpy
 from rcl_interfaces.srv import ListParameters
 from rclpy.executors import SingleThreadedExecutor
 
+from prr_dynamics_ros import schema
 from prr_dynamics_ros.ros import parameter_table
 
 PAGE = Path(__file__).resolve().parent.parent / 'doc' / 'node.md'
@@ -53,6 +54,12 @@ def test_table_check_fails_on_a_changed_page(tmp_path):
     assert parameter_table.main(['--write', str(page)]) == 0
     assert page.read_text(encoding='utf-8') == _page()
     assert parameter_table.main(['--check', str(page)]) == 0
+
+
+def test_every_drop_reason_is_documented():
+    page = _page()
+    missing = [d.reason for d in schema.DROP_REASONS if f'| `{d.reason}` |' not in page]
+    assert not missing, f'drop reasons of schema.Drop not in the table of {PAGE}: {missing}'
 
 
 @dataclass(frozen=True)
