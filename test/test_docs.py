@@ -56,6 +56,8 @@ SHORT_FORMS = {p.stem for p in (REPO / PACKAGE).iterdir()
 #: Short forms that also mean something else (``ros.ament_python``, the standard ``io``):
 #: checked only when they go on with a module of the package.
 AMBIGUOUS = {'io', 'ros'}
+#: A placeholder rather than a name: ``<executable>``, ``TOOL``.
+PLACEHOLDER = re.compile(r'<[^>]*>|[A-Z][A-Z_]*')
 #: Seconds a Python example may take.
 EXAMPLE_TIMEOUT = 180
 
@@ -276,14 +278,16 @@ def command_problems(page: Page) -> list[str]:
         return [f'{page.name}:{line_of(match.start())}: ros2 {match.group(1)} {PACKAGE} '
                 f'{match.group(2)}: no such {known[match.group(1)][1]}'
                 for match in _ROS2.finditer(text)
-                if match.group(2) not in known[match.group(1)][0]]
+                if match.group(2) not in known[match.group(1)][0]
+                and not PLACEHOLDER.fullmatch(match.group(2))]
 
     problems = ros2(page.prose, lambda offset: page.prose.count('\n', 0, offset) + 1)
     for code in page.code:
         problems += ros2(code.text, lambda offset, code=code: _line_of(code, offset))
         for offset, line in _lines(code.text):
             match = _MAKE.match(line)
-            if match and match.group(1) not in targets:
+            if match and match.group(1) not in targets \
+                    and not PLACEHOLDER.fullmatch(match.group(1)):
                 problems.append(f'{page.name}:{_line_of(code, offset)}: make '
                                 f'{match.group(1)}: no such target in the Makefile')
     return problems
@@ -424,6 +428,8 @@ Bad: `prr_dynamics_ros.core.model.NoSuchName`, `core.no_such_module`,
 [broken](no_such_page.md), [anchor](#no-such-heading), `python -m prr_dynamics_ros.schema.TERMS`.
 
     ros2 run prr_dynamics_ros process_bag IN OUT
+    ros2 run prr_dynamics_ros <executable>
+    make TARGET
     ros2 run prr_dynamics_ros no_such_executable
     ros2 launch prr_dynamics_ros no_such.launch.py
 
@@ -452,16 +458,16 @@ def test_each_check_reports_a_planted_error_and_no_good_reference(tmp_path):
         (10, 'prr_dynamics_ros.core.model.NoSuchName'),
         (10, 'prr_dynamics_ros.core.no_such_module'),
         (11, 'core/no_such_file.py'), (11, 'ros/recording.NO_SUCH_NAME'),
-        (12, 'prr_dynamics_ros.schema.TERMS'), (19, 'prr_dynamics_ros.no_such_export')], references
+        (12, 'prr_dynamics_ros.schema.TERMS'), (21, 'prr_dynamics_ros.no_such_export')], references
     commands = command_problems(page)
     assert _what(commands) == [(11, 'make no-such-target'),
-                               (15, 'ros2 run prr_dynamics_ros no_such_executable'),
-                               (16, 'ros2 launch prr_dynamics_ros no_such.launch.py')], commands
+                               (17, 'ros2 run prr_dynamics_ros no_such_executable'),
+                               (18, 'ros2 launch prr_dynamics_ros no_such.launch.py')], commands
     links = link_problems(page)
     assert _what(links) == [(12, 'link to #no-such-heading'),
                             (12, 'link to no_such_page.md')], links
     blocks = python_blocks(page)
-    assert [code.line for code in blocks] == [19, 23]
+    assert [code.line for code in blocks] == [21, 25]
     assert 'no_such_export' in run_block(blocks[0].text)
     assert run_block(blocks[1].text).startswith('exit 3')
     assert run_block(f'import os, prr_dynamics_ros; assert os.getcwd() == {str(REPO)!r}') is None
