@@ -122,7 +122,7 @@ def parse(path: Path, text: str) -> Page:
             i += 1
             while i < len(lines) and not re.match(
                     rf'^ *{re.escape(marker[0])}{{{len(marker)},}}\s*$', lines[i]):
-                body.append(lines[i][indent:] if lines[i][:indent].isspace() else
+                body.append(lines[i][indent:] if not lines[i][:indent].strip() else
                             lines[i].lstrip())
                 i += 1
             code.append(Code('fence', lang.lower(), start + 1, '\n'.join(body)))
