@@ -17,13 +17,13 @@ def run_demo(env: dict[str, str], cwd, *args: str) -> subprocess.CompletedProces
     """Run ``python -m prr_dynamics_ros.tools.demo`` in ``cwd``."""
     return subprocess.run([sys.executable, '-m', 'prr_dynamics_ros.tools.demo', *args],
                           cwd=cwd, env=dict(env, MPLBACKEND='Agg'), capture_output=True,
-                          text=True, timeout=180)
+                          text=True, timeout=300)
 
 
 def check_run(directory, stdout: str) -> None:
     """Check the demo's bags (live, noisy, pushed) and figures in ``directory``."""
     assert sorted(p.name for p in directory.iterdir()) == [
-        'bag', 'dynamics.png', 'effort.png', 'estimation.png', 'noisy', 'pushed',
+        'bag', 'dynamics.png', 'effort.png', 'estimation.png', 'identify', 'noisy', 'pushed',
         'pushed_processed']
     processed = read_bag(directory / 'pushed_processed')
     assert '/inverse_dynamics/external_torque' in processed
@@ -56,6 +56,14 @@ def check_run(directory, stdout: str) -> None:
               for method, line in re.findall(r'^  (finite_difference|local_polynomial) +(.*)$',
                                              stdout, re.M)}
     assert min(errors['finite_difference']) > 20 and max(errors['local_polynomial']) < 2, errors
+    # step 6: the identified model predicts the validation recording within 5 % per joint,
+    # the CAD URDF does not (its errors are drawn at up to 30 %), and its files are written
+    identify = directory / 'identify'
+    assert {'cad.urdf', 'excitation.csv', 'identified.urdf', 'identified.yaml', 'report.json',
+            'train', 'valid'} <= {p.name for p in identify.iterdir()}
+    nrmse = [(float(a), float(b)) for a, b in re.findall(
+        r'^  joint\d +([0-9.]+) % → +([0-9.]+) %$', stdout, re.M)]
+    assert len(nrmse) == 3 and all(b <= 5.0 < a for a, b in nrmse), nrmse
 
 
 def test_installed_demo_writes_under_the_working_directory(colcon_install, tmp_path):

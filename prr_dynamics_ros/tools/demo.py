@@ -18,12 +18,15 @@
 5. Measured effort (:mod:`.demo_effort`): a pushed PRR with noisy efforts,
    processed offline; when the push was detected, its estimated force, and
    the model-vs-measured figure ``effort.png``.
+6. Identification (:mod:`.demo_identification`): an excitation trajectory,
+   the PRR's recordings with efforts and friction, ``identify_dynamics``
+   from a URDF with CAD-like errors; the validation error of both models.
 
 Everything goes into ``--output-dir`` (default
 ``./output/demo_<date>_<time>/`` under the current working directory):
 ``bag/``, ``noisy/`` (the noisy recording and its two outputs),
 ``estimation.png`` and ``dynamics.png``; step 5 adds ``pushed/``,
-``pushed_processed/`` and ``effort.png``.
+``pushed_processed/`` and ``effort.png``, step 6 ``identify/``.
 
 Every ROS process runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, on
 its own ``ROS_DOMAIN_ID`` unless one is set, so the demo's ``joint_states``
@@ -267,6 +270,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     print('\n== 5. Measured effort: a pushed PRR with noisy efforts, processed offline',
           flush=True)
     print(run_effort_demo(output_dir))
+    from .demo_identification import run_identification_demo
+    print('\n== 6. Identification: the PRR\'s dynamics from its own recordings, starting '
+          'from a URDF with CAD-like errors', flush=True)
+    print(run_identification_demo(output_dir))
     print(f'\nEverything is in {output_dir}')
     return 0
 

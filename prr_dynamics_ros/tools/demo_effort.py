@@ -30,6 +30,7 @@ from ..core.estimation.settings import encoder_resolution
 from ..core.effort.collision import CollisionDetector, OFFLINE_COLLISION_DURATION
 from ..core.effort.external import ExternalTorqueStream
 from ..core.dynamics.kinematics import wrench_torque
+from ..core.model import RobotModel
 from ..params.robot import load_robot
 from ..core.robot.prr import report_trajectory
 from ..io import codecs
@@ -53,6 +54,19 @@ def write_pushed_bag(path: Path, seed: int = 1) -> np.ndarray:
     tau = model.inverse_dynamics(q, qd, qdd).torque
     pushed = (t >= PUSH[0]) & (t < PUSH[1])
     tau[pushed] -= wrench_torque(model.chain, q[pushed], FORCE, np.zeros(3))
+    write_sensor_bag(path, model, t, q, qd, tau, seed)
+    return t
+
+
+def write_sensor_bag(path: Path, model: RobotModel, t: np.ndarray, q: np.ndarray,
+                     qd: np.ndarray, effort: np.ndarray, seed: int = 1) -> None:
+    """
+    Write the JointState stream a real arm's sensors give of (q, q̇, effort) at ``t`` [s].
+
+    To bag ``path`` (mcap): 17-bit positions per revolution and 1 µm for
+    prismatic joints, σ 0.01 velocity noise, 50 µs stamp jitter, 1 % effort
+    noise, seeded.
+    """
     rng = np.random.default_rng(seed)
     resolution = np.array(encoder_resolution([j.type for j in model.chain.joints]))
     stamps = T0_NS + np.round((t + 50e-6 * rng.standard_normal(len(t))) * 1e9).astype(np.int64)
@@ -62,11 +76,10 @@ def write_pushed_bag(path: Path, seed: int = 1) -> np.ndarray:
         'header.stamp.sec': stamps // 10**9, 'header.stamp.nanosec': stamps % 10**9,
         'position': np.round(q / resolution) * resolution,
         'velocity': qd + 0.01 * rng.standard_normal(qd.shape),
-        'effort': tau * (1 + 0.01 * rng.standard_normal(tau.shape))})
+        'effort': effort * (1 + 0.01 * rng.standard_normal(effort.shape))})
     with BagWriter(path, 'mcap') as bag:
         connection = bag.add_topic(JOINT_STATES_BAG, JOINT_STATE_TYPE)
         bag.write_rows([connection], T0_NS + np.round(t * 1e9).astype(np.int64), [block])
-    return t
 
 
 def run_effort_demo(output_dir: Path) -> str:
