@@ -38,7 +38,7 @@ def test_the_test_dependencies_are_installed_and_declared():
     root = ElementTree.fromstring(text)
     test_deps = {e.text for e in root.findall('test_depend')}
     readme = (REPO / 'README.md').read_text()
-    workspace = readme[readme.index('## In a ROS 2 Jazzy workspace'):]
+    workspace = readme[readme.index('## Quick start: a ROS 2 Jazzy workspace'):]
     workspace = workspace[:workspace.index('\n## ', 1)]
     for module, declared in TEST_ONLY.items():
         assert importlib.util.find_spec(module), f'{module} is missing: pip install -r ' \

@@ -40,7 +40,7 @@ NODE_SETTINGS: dict[str, Any] = {
     'velocity_noise': VELOCITY_NOISE,  # σ of the measured velocities, rad/s or m/s (or per joint)
     'stamp_jitter': STAMP_JITTER,  # s: σ of the header stamps about the true sample times
     'snap_noise': SNAP_NOISE,     # spectral density of the model's white snap (or per joint)
-    # measured effort (README "Measured effort")
+    # measured effort (doc/effort.md)
     'effort_kind': 'total',       # JointState.effort: total | gravity_compensated | ignore
     'external_method': DEFAULT_METHOD,  # τ_ext estimator: direct | observer
     'observer_gain': OBSERVER_GAIN,     # 1/s: the momentum observer's bandwidth K_O

@@ -316,7 +316,7 @@ def add_processing_arguments(parser: argparse.ArgumentParser) -> None:
                         help='local_polynomial: standard deviation of the measured '
                              'velocities, one or one per joint (rad/s or m/s; default: '
                              '%(default)s)')
-    effort = parser.add_argument_group('measured effort (README "Measured effort")')
+    effort = parser.add_argument_group('measured effort (doc/effort.md)')
     effort.add_argument('--effort-kind', choices=EFFORT_KINDS, default='total',
                         help='what JointState.effort holds (default: total)')
     effort.add_argument('--external-method', choices=EXTERNAL_METHODS, default=OFFLINE_METHOD,
@@ -340,7 +340,7 @@ def add_collision_arguments(parser: Any) -> None:
                         default=OFFLINE_COLLISION_DURATION, metavar='S',
                         help='a joint above its threshold this long raises the flag, s '
                              f'(default: %(default)g; the node\'s: {COLLISION_DURATION:g}, '
-                             'README "Measured effort")')
+                             'doc/effort.md)')
     parser.add_argument('--collision-hold', type=float, default=COLLISION_HOLD, metavar='S',
                         help='every joint below its threshold this long clears it, s '
                              '(default: %(default)g)')

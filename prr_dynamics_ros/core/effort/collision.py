@@ -22,7 +22,7 @@ from .lag import first_order_lag
 #: settle (live: the Kalman filter's first q̈ and the observer's start from zero take
 #: ~50 ms; bench_effort measured false flags up to 0.16 s with 0.1 s).
 COLLISION_SETTLE = 0.2
-#: Collision detector defaults (:class:`CollisionDetector`, README "Measured effort"): the
+#: Collision detector defaults (:class:`CollisionDetector`, doc/effort.md): the
 #: time constant [s] of the first-order low-pass on τ_ext before the thresholds, how long [s]
 #: a joint must stay above its threshold to raise the flag, and how long [s] every joint
 #: must stay at or below its threshold to clear it.  Chosen by ``make bench-effort``: no

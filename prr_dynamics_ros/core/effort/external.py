@@ -54,9 +54,9 @@ from .observer import momentum_observer, MomentumObserver, OBSERVER_GAIN
 EFFORT_KINDS = ('total', 'gravity_compensated', 'ignore')
 #: Estimators of τ_ext.
 EXTERNAL_METHODS = ('direct', 'observer')
-#: The default estimators, chosen by ``benchmarks/bench_effort.py`` (README "Measured
-#: effort"): live, the observer (the causal q̈ is noisy); offline, direct (the smoothed q̈ is
-#: good, and the observer's lag costs more than its noise saves).
+#: The default estimators, chosen by ``benchmarks/bench_effort.py`` (doc/effort.md): live,
+#: the observer (the causal q̈ is noisy); offline, direct (the smoothed q̈ is good, and the
+#: observer's lag costs more than its noise saves).
 DEFAULT_METHOD = 'observer'
 OFFLINE_METHOD = 'direct'
 #: Default damping λ of the wrench's least squares [N, N·m of residual per unit wrench].

@@ -22,8 +22,7 @@ residual variance:
   reversal bias a per-sample fit: by up to 3 % on the viscous coefficients
   of the benchmark's UR5, and by up to 11 of its standard errors.  The
   windows remove that bias, and their residuals are close to independent, so
-  the standard errors hold (benchmarks/bench_effort.py, README "Measured
-  effort").
+  the standard errors hold (benchmarks/bench_effort.py, doc/effort.md).
 * :func:`fit_friction` fits sample by sample, given the residual; with
   residuals correlated over time (as filtered estimates are), its standard
   errors are a lower bound.
