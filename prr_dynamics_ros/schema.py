@@ -144,8 +144,8 @@ BOOL_TYPE = 'std_msgs/msg/Bool'
 EXTERNAL_TORQUE = 'external_torque'
 #: The contact wrench at the tip link that best explains τ_ext (frame_id: the tip link).
 EXTERNAL_WRENCH = 'external_wrench'
-#: The collision flag (core.external.CollisionDetector); published on every change, live and
-#: by process_bag (with collision thresholds given).
+#: The collision flag (core.effort.collision.CollisionDetector); published on every change,
+#: live and by process_bag (with collision thresholds given).
 COLLISION = 'collision'
 EFFORT_OUTPUTS: tuple[EffortOutput, ...] = (
     EffortOutput(EXTERNAL_TORQUE, JOINT_STATE_TYPE, 'external τ_ext',

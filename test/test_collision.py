@@ -1,5 +1,5 @@
 """
-The collision detector (core.external.CollisionDetector): its rule, and its two forms.
+The collision detector (core.effort.collision.CollisionDetector): its rule, and its two forms.
 
 The rule is checked on hand-made residuals whose flags follow from the
 definition (low-pass, persistence to raise, hold to clear, settle, restarts);

@@ -59,7 +59,7 @@ MAX_PAYLOAD_WINDOW = 120.0
 #: The settings of the effort outputs, read at start (they decide which topics exist).
 EFFORT_SETTINGS = ('effort_kind', 'external_method', 'observer_gain', 'collision_thresholds',
                    'collision_filter', 'collision_duration', 'collision_hold', 'wrench_damping')
-#: The collision detector's timing settings, by keyword of core.external.CollisionDetector.
+#: The collision detector's timing settings, by keyword of core.effort.collision.CollisionDetector.
 COLLISION_TIMING = {'collision_filter': 'filter', 'collision_duration': 'duration',
                     'collision_hold': 'hold'}
 #: Parameters rclpy declares on every node.

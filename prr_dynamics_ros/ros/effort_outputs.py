@@ -3,12 +3,12 @@ The live node's measured-effort outputs: τ_ext, the tip wrench, the collision f
 
 They are ``~/external_torque``, ``~/external_wrench`` and ``~/collision``.
 
-Built from the node settings of :data:`..core.node_settings.NODE_SETTINGS`
+Built from the node settings of :data:`..params.node.NODE_SETTINGS`
 (``effort_kind``, ``external_method``, ``observer_gain``,
 ``collision_thresholds``, ``collision_filter``, ``collision_duration``,
 ``collision_hold``, ``wrench_damping``); the computation is
-:class:`~..core.external.ExternalTorqueStage` (the flag:
-:class:`~..core.external.CollisionDetector`), run inside the live
+:class:`~..core.effort.external.ExternalTorqueStage` (the flag:
+:class:`~..core.effort.collision.CollisionDetector`), run inside the live
 pipeline.  Per sample with efforts, :meth:`EffortOutputs.publish` publishes
 τ_ext (a JointState like the terms) and the tip wrench (WrenchStamped,
 ``frame_id`` = the tip link), and on every change of the collision flag a

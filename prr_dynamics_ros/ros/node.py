@@ -7,7 +7,7 @@ joints by name, estimates q̇ and q̈ with a causal estimator over the header st
 doc/estimation.md), and publishes, with
 the input's header, ``~/torque``, ``~/inertia``, ``~/coriolis``,
 ``~/gravity`` (``~/friction`` when friction is configured) as JointState and
-``~/mass_matrix`` as Float64MultiArray (conventions: :mod:`.messages`).
+``~/mass_matrix`` as Float64MultiArray (conventions: :mod:`..io.messages`).
 With ``record_bag`` set it also writes its input and outputs to a bag
 (:mod:`.recording`: flushed every second, stopped, not the node, by a write
 failure).
@@ -16,7 +16,7 @@ Parameters: every robot parameter of ``config/prr.yaml`` (defaults from the
 installed copy), the node settings in :data:`NODE_SETTINGS`, and the URDF
 parameters of :data:`robot_source.URDF_PARAMETERS`: with ``robot_description``
 or ``urdf_file`` set, the robot comes from that URDF instead of the PRR
-parameters (:mod:`.robot_source`).
+parameters (:mod:`..params.robot`).
 """
 
 from __future__ import annotations
@@ -337,7 +337,7 @@ class InverseDynamicsNode(Node):
         Return the per-sample pipeline of ``model``: the estimator of ``settings``.
 
         With its external-torque stage when efforts are used (those settings are read at
-        start, :data:`..core.node_settings.EFFORT_SETTINGS`).  ConfigError for a bad setting.
+        start, :data:`..params.node.EFFORT_SETTINGS`).  ConfigError for a bad setting.
         """
         try:
             return live.LivePipeline(model, settings['max_gap'],

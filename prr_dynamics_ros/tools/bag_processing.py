@@ -152,10 +152,10 @@ def process(source: str | Path, output: str | Path, model: RobotModel, *,
     m/s) go to :class:`..core.estimation.ChunkedDerivatives` (a bad one raises
     ``ValueError``).  When the messages carry efforts (``effort_kind`` not
     ``ignore``), ``external_torque`` and ``external_wrench`` are written too,
-    by ``external_method`` (:class:`~..core.external.ExternalTorqueStream`),
+    by ``external_method`` (:class:`~..core.effort.external.ExternalTorqueStream`),
     and with ``collision_thresholds`` (per joint, N or N·m; ``None``: off) the flag
     on every change, by the node's detector
-    (:class:`~..core.external.CollisionDetector`, ``collision_filter``,
+    (:class:`~..core.effort.collision.CollisionDetector`, ``collision_filter``,
     ``collision_duration``, ``collision_hold`` [s]; a bad one raises
     ``ValueError``).
     A recording that was not closed is read up to its last complete

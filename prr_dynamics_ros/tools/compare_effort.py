@@ -8,7 +8,7 @@ terms' RMS).  Printed as a table; ``--json FILE`` writes the figures,
 ``--plot FILE.png`` draws model, measured and their difference
 τ_ext = τ_model − τ_measured per joint.  With ``--collision-thresholds``,
 the collisions that the node's detector
-(:class:`~..core.external.CollisionDetector`, the offline persistence of
+(:class:`~..core.effort.collision.CollisionDetector`, the offline persistence of
 ``process_bag``) flags on that τ_ext: when each starts and ends, the joints
 over their threshold at its onset and each joint's peak |τ_ext| during it.
 

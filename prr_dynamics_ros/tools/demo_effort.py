@@ -9,9 +9,9 @@ prismatic joint, σ 0.01 velocity noise, 50 µs stamp jitter) and the
 efforts 1 % noise.  ``process_bag`` writes the outputs with
 ``external_torque``, ``external_wrench`` and ``collision``; τ_ext is taken
 as the effort tools compute it (zero-phase local polynomial q̈, then the
-``direct`` residual, :class:`~..core.external.ExternalTorqueStream`); the
+``direct`` residual, :class:`~..core.effort.external.ExternalTorqueStream`); the
 push is found by the collision detector of the node and process_bag
-(:class:`~..core.external.CollisionDetector`, thresholds 3× the τ_ext RMS
+(:class:`~..core.effort.collision.CollisionDetector`, thresholds 3× the τ_ext RMS
 before the push); the step prints when it was detected and its estimated
 force, and draws the model-vs-measured figure of ``compare_effort``.  No simulator is needed:
 for the PRR the model is the truth.

@@ -3,7 +3,7 @@
 
 Fits τ_measured − τ_rigid-body = b·q̇ + c·sign(q̇) (+ o with ``--offset``)
 per joint by least squares over the recording, averaged over windows of
-``--window`` s (:func:`..core.identification.fit_friction_windows`: the
+``--window`` s (:func:`..core.identification.friction.fit_friction_windows`: the
 inertia term from B(q) and the change of q̇ over each window, no q̈); q̇
 from the offline estimator; ``--held-effort`` integrates the efforts as
 torques held from their stamp to the next sample.  Prints each coefficient
