@@ -73,14 +73,16 @@ def _env(code: Path) -> dict[str, str]:
 
 
 def run(label: str, code: Path, executor: str, seconds: float, every: float,
-        workdir: Path, record: bool) -> dict:
-    """One flood of ``seconds`` on the node of ``code``; return its figures."""
+        workdir: Path, record: bool, parameters: tuple[str, ...] = ()) -> dict:
+    """One flood of ``seconds`` on the node of ``code`` (``-p`` ``parameters``); its figures."""
     topic = f'/overload_{os.getpid()}/joint_states'
     bag = workdir / f'{label}_bag'
     args = [sys.executable, '-m', 'prr_dynamics_ros.ros.node', '--ros-args',
             '-r', f'joint_states:={topic}', '-p', f'executor:={executor}']
     if record:
         args += ['-p', f'record_bag:={bag}']
+    for parameter in parameters:
+        args += ['-p', parameter]
     log = open(workdir / f'{label}.log', 'w+', encoding='utf-8')
     # cwd: python -m puts it first on sys.path, before PYTHONPATH
     node = subprocess.Popen(args, env=_env(code), cwd=code, stdout=log,
@@ -173,6 +175,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--runs', nargs='*', default=['events', 'single_threaded',
                                                       'events-before'],
                         help='executor[-before] of each run, in order')
+    parser.add_argument('--parameter', '-p', action='append', default=[], metavar='NAME:=VALUE',
+                        help='a parameter of this tree\'s node (repeatable)')
     parser.add_argument('--rounds', type=int, default=1,
                         help='repeat the runs, interleaved, this many times')
     args = parser.parse_args(argv)
@@ -188,7 +192,8 @@ def main(argv: list[str] | None = None) -> int:
             for label in args.runs:
                 code = before if label.endswith('-before') else REPO
                 r = run(f'{label}_{round_}', code, label.split('-')[0], args.seconds,
-                        args.every, work, not args.no_record)
+                        args.every, work, not args.no_record,
+                        () if label.endswith('-before') else tuple(args.parameter))
                 results[label].append(r)
                 report(label, r, args.seconds, args.every)
     print(f'load average after: {_load()}')
