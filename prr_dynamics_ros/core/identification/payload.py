@@ -371,18 +371,27 @@ def _undetermined(mass_ok: bool, com_ok: np.ndarray) -> str:
 
 
 def _mass_verdict(mass: float, error: float) -> str:
-    """Say what a fitted mass is: ``undetermined``, ``none`` (0), ``negative`` or ``positive``."""
+    """
+    Say what a fitted mass is: ``undetermined``, ``none`` (0) or ``positive``.
+
+    Raises :class:`IdentificationError` for a negative mass.
+    """
     if not error <= max(MASS_ERROR * abs(mass), MASS_FLOOR):
         return 'undetermined'
     if abs(mass) <= 3 * error:
         return 'none'
-    return 'negative' if mass < 0 else 'positive'
+    if mass < 0:
+        raise IdentificationError(
+            f'the fitted payload mass is negative ({mass:.3g} ± {error:.2g} kg): the model '
+            f'(the tip link, friction, effort_kind) does not match the robot')
+    return 'positive'
 
 
-def _refuse_negative(mass: float, error: float) -> IdentificationError:
-    return IdentificationError(
-        f'the fitted payload mass is negative ({mass:.3g} ± {error:.2g} kg): the model (the '
-        f'tip link, friction, effort_kind) does not match the robot')
+def _no_payload(equations: PayloadEquations, mass: float, error: float) -> PayloadFit:
+    """Return the fit of no payload: the fitted ``mass`` is within 3 standard errors of 0."""
+    return _fit(equations, np.zeros(inertial.PER_BODY), error, np.full(3, np.nan),
+                np.full(6, np.nan), 'none', f'the fitted mass {mass:.3g} ± {error:.2g} kg is '
+                f'within 3 standard errors of 0')
 
 
 def fit_payload(equations: PayloadEquations) -> PayloadFit:
@@ -401,12 +410,8 @@ def fit_payload(equations: PayloadEquations) -> PayloadFit:
     mass = float(solution[0])
     mass_error = float(_errors(np.eye(inertial.PER_BODY)[:1], basis, null, variance)[0])
     verdict = _mass_verdict(mass, mass_error)
-    if verdict == 'negative':
-        raise _refuse_negative(mass, mass_error)
     if verdict == 'none':
-        return _fit(equations, np.zeros(inertial.PER_BODY), mass_error, np.full(3, np.nan),
-                    np.full(6, np.nan), 'none', f'the fitted mass {mass:.3g} ± '
-                    f'{mass_error:.2g} kg is within 3 standard errors of 0')
+        return _no_payload(equations, mass, mass_error)
     if verdict == 'positive':
         com_gradient, inertia_gradient = _central_gradients(solution)
         com_error = _errors(com_gradient, basis, null, variance)
@@ -457,12 +462,8 @@ def _point_mass_fit(equations: PayloadEquations, w: _Normal, linear: np.ndarray
     variance = w.squares(p) / max(w.rows - 4, 1)
     mass_error = float(_errors(np.eye(4)[:1], basis, null, variance)[0])
     verdict = _mass_verdict(mass, mass_error)
-    if verdict == 'negative':
-        raise _refuse_negative(mass, mass_error)
     if verdict == 'none':
-        return _fit(equations, np.zeros(inertial.PER_BODY), mass_error, np.full(3, np.nan),
-                    np.full(6, np.nan), 'none', f'the fitted mass {mass:.3g} ± '
-                    f'{mass_error:.2g} kg is within 3 standard errors of 0')
+        return _no_payload(equations, mass, mass_error)
     com_error = (_errors(_central_gradients(p)[0][:, columns], basis, null, variance)
                  if mass > 0 else np.full(3, np.inf))
     mass_ok, com_ok = verdict == 'positive', com_error <= COM_ERROR
