@@ -144,8 +144,20 @@ def test_write_failure_stops_the_recording_not_the_node(colcon_install, context,
     peer.wait_connected()
     k0 = peer.prime(NAMES, 0)
     ks = list(range(k0, k0 + 4000))   # about 4 MB recorded: the limit is hit on the way
-    peer.send([joint_state(sample(k)[0], NAMES, sample(k)[1], sample(k)[2]) for k in ks],
-              [sample(k)[0] for k in ks])
+    messages = [joint_state(sample(k)[0], NAMES, sample(k)[1], sample(k)[2]) for k in ks]
+    # a flush of the first 300 before the limit, however fast the node records (sqlite3
+    # commits each second: a limit hit within the first transaction would leave nothing)
+    peer.send(messages[:300], [sample(k)[0] for k in ks[:300]])
+
+    def flushed() -> int:
+        statuses = {s.name: s for s in received[-1].status} if received else {}
+        status = statuses.get(f'{NODE}: recording')
+        values = {v.key: v.value for v in status.values} if status else {}
+        return int(values.get('Messages flushed', 0))
+
+    # each sample is its input and five outputs at least
+    peer.spin_until(lambda: flushed() >= 5 * 300, 10.0, 'a flush of the first 300 samples')
+    peer.send(messages[300:], [sample(k)[0] for k in ks[300:]])
     errors = [line for line in node.output().splitlines() if '[ERROR]' in line]
     assert len(errors) == 1, node.output()
     failure = 'File too large' if storage == 'mcap' else 'disk I/O error'   # sqlite's EFBIG
