@@ -14,6 +14,8 @@ the EventsExecutor the node uses.
     python benchmarks/bench_node.py --processing    # per-sample processing only, PRR and Panda
     python benchmarks/bench_node.py --kinds bare-events node-events node-params --rates
 
+``node-panda`` is the node on a 7-joint arm (the Panda from example-robot-data, fingers
+fixed) with efforts in its input: τ_ext and the tip wrench computed and published too.
 ``node-params`` is the node with a fourth process changing its parameters
 every second (``set_parameters_atomically``: payload and gravity, alternating
 between two models, each change rebuilding the model) while the input flows.
@@ -39,6 +41,8 @@ INPUT = '/bench/joint_states'
 NODE = 'bench_node'
 OUTPUTS = [f'/{NODE}/{t}' for t in ('torque', 'inertia', 'coriolis', 'gravity', 'mass_matrix')]
 NAMES = ['joint1', 'joint2', 'joint3']
+#: The 7-joint arm of ``node-panda``: example-robot-data's Panda, fingers fixed, efforts in.
+PANDA_NAMES = [f'panda_joint{i}' for i in range(1, 8)]
 WARMUP = 1.0  # s published before the measured window (frame_id 'w', not counted)
 
 
@@ -92,8 +96,12 @@ def role_bare(executor_name: str) -> None:
     _spin(rclpy, executor)
 
 
-def role_publisher(rate: float, duration: float) -> None:
-    """Publish the report trajectory at ``rate`` Hz: WARMUP s, then ``duration`` s measured."""
+def role_publisher(rate: float, duration: float, panda: bool = False) -> None:
+    """
+    Publish the report trajectory at ``rate`` Hz: WARMUP s, then ``duration`` s measured.
+
+    ``panda``: sines on the Panda's 7 joints, with efforts.
+    """
     rclpy = _init_rclpy()
     from rclpy.qos import QoSProfile
     from sensor_msgs.msg import JointState
@@ -116,8 +124,17 @@ def role_publisher(rate: float, duration: float) -> None:
         if delay > 0:
             time.sleep(delay)
         t = k * period
-        message = JointState(name=NAMES, position=[math.sin(t), math.cos(2 * t), math.sin(3 * t)],
-                             velocity=[math.cos(t), -2 * math.sin(2 * t), 3 * math.cos(3 * t)])
+        if panda:
+            message = JointState(name=PANDA_NAMES,
+                                 position=[0.3 * math.sin((j + 1) * t) for j in range(7)],
+                                 velocity=[0.3 * (j + 1) * math.cos((j + 1) * t)
+                                           for j in range(7)],
+                                 effort=[5.0 * math.sin(t + j) for j in range(7)])
+        else:
+            message = JointState(name=NAMES,
+                                 position=[math.sin(t), math.cos(2 * t), math.sin(3 * t)],
+                                 velocity=[math.cos(t), -2 * math.sin(2 * t),
+                                           3 * math.cos(3 * t)])
         message.header.frame_id = 'w' if k < warm else 'm'
         stamp = time.time_ns()
         message.header.stamp.sec, message.header.stamp.nanosec = divmod(stamp, 10**9)
@@ -215,11 +232,17 @@ def _child(args: list[str], **kwargs) -> subprocess.Popen:
 
 
 def measure(kind: str, rate: float, duration: float, workdir: Path) -> dict:
-    """One run: node ``kind`` (node-events, node-single, bare-default, bare-events)."""
+    """One run: node ``kind`` (node-events, node-single, node-params, node-panda, bare-*)."""
     if kind.startswith('node'):
         executor = 'single_threaded' if kind == 'node-single' else 'events'
+        robot = []
+        if kind == 'node-panda':
+            sys.path.insert(0, str(REPO / 'test'))
+            from urdf_oracle import PANDA, PANDA_FINGERS
+            robot = ['-p', f'urdf_file:={PANDA}', '-p', 'urdf_gravity:=[0.0, 0.0, -9.81]',
+                     '-p', f'fixed_joints:=[{", ".join(PANDA_FINGERS)}]']
         server = _child(['-m', 'prr_dynamics_ros.ros.node', '--ros-args', '-r', f'__node:={NODE}',
-                         '-r', f'joint_states:={INPUT}', '-p', f'executor:={executor}',
+                         '-r', f'joint_states:={INPUT}', '-p', f'executor:={executor}', *robot,
                          '--log-level', 'warn'])
     else:
         server = _child([__file__, '--role', 'bare', '--executor', kind.split('-')[1]])
@@ -236,7 +259,9 @@ def measure(kind: str, rate: float, duration: float, workdir: Path) -> dict:
                 raise RuntimeError('parameter changer failed to start')
         cpu_before, wall_before = _cpu_seconds(server.pid), time.monotonic()
         publisher = _child([__file__, '--role', 'publisher', '--rate', str(rate),
-                            '--duration', str(duration)], stdout=subprocess.PIPE, text=True)
+                            '--duration', str(duration),
+                            *(['--panda'] if kind == 'node-panda' else [])],
+                           stdout=subprocess.PIPE, text=True)
         result = json.loads(publisher.communicate(timeout=duration + 120)[0])
         cpu = (_cpu_seconds(server.pid) - cpu_before) / (time.monotonic() - wall_before)
         changes = {}
@@ -375,12 +400,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--executor', default='default', help=argparse.SUPPRESS)
     parser.add_argument('--rate', type=float, default=1000.0, help=argparse.SUPPRESS)
     parser.add_argument('--out', help=argparse.SUPPRESS)
+    parser.add_argument('--panda', action='store_true', help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.role == 'bare':
         role_bare(args.executor)
         return 0
     if args.role == 'publisher':
-        role_publisher(args.rate, args.duration)
+        role_publisher(args.rate, args.duration, args.panda)
         return 0
     if args.role == 'subscriber':
         role_subscriber(args.out)
