@@ -27,6 +27,7 @@ import numpy as np
 
 from .cli import add_robot_arguments, robot_from_arguments, Staged, warner, write_outputs
 from .effort_data import add_effort_bag_arguments, EffortData, load_effort
+from .figures import joint_panels
 from .bag_processing import add_collision_arguments, collision_options
 from ..core.effort.collision import CollisionDetector
 from ..core.errors import ConfigError
@@ -151,27 +152,12 @@ def table(report: dict[str, Any]) -> str:
 
 def plot(data: EffortData, model: RobotModel, output: Path) -> None:
     """Draw model, measured and their difference per joint over time into ``output``."""
-    import matplotlib
-    matplotlib.use('Agg')
-    from matplotlib import pyplot
-
-    n = model.dof
-    figure, axes = pyplot.subplots(n, 1, figsize=(10, 2.4 * n), sharex=True, squeeze=False)
     torque = data.dynamics.torque
     label = next(t.label for t in TERMS if t.name == 'torque')
-    for j, axis in enumerate(axes[:, 0]):
-        unit = force_unit(model.chain.joints[j].type)
-        axis.plot(data.time, torque[:, j], label=f'model {label}', lw=1.0)
-        axis.plot(data.time, data.measured[:, j], label='measured', lw=0.8, alpha=0.8)
-        axis.plot(data.time, torque[:, j] - data.measured[:, j],
-                  label='τ_ext = model − measured', lw=0.8)
-        axis.set_ylabel(f'{model.joint_names[j]} [{unit}]')
-        axis.grid(True, alpha=0.3)
-    axes[0, 0].legend(loc='upper right', fontsize='small', ncol=3)
-    axes[-1, 0].set_xlabel('time [s]')
-    figure.tight_layout()
-    figure.savefig(output)
-    pyplot.close(figure)
+    joint_panels(model, data.time, [(f'model {label}', torque, {'lw': 1.0}),
+                                    ('measured', data.measured, {'lw': 0.8, 'alpha': 0.8}),
+                                    ('τ_ext = model − measured', torque - data.measured,
+                                     {'lw': 0.8})], output)
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -45,6 +45,7 @@ import yaml
 
 from .cli import add_robot_arguments, robot_from_arguments, Staged, warner, write_outputs
 from .effort_data import EffortData, load_effort
+from .figures import joint_panels
 from .identify_friction import nest, robot_parameters
 from ..core.errors import ConfigError, UrdfError
 from ..core.identification.consistent import PRIOR_WEIGHT
@@ -222,27 +223,13 @@ def table(result: Mapping[str, Any]) -> str:
 def plot(model: RobotModel, identified: RobotModel, data: EffortData, rows: np.ndarray,
          output: Path) -> None:
     """Draw measured, nominal and identified torque per joint over ``rows`` of ``data``."""
-    import matplotlib
-    matplotlib.use('Agg')
-    from matplotlib import pyplot
-
-    n = model.dof
-    figure, axes = pyplot.subplots(n, 1, figsize=(10, 1.9 * n), sharex=True, squeeze=False)
-    t = data.time[rows]
     nominal, fitted = (robot.inverse_dynamics(data.q[rows], data.qd[rows],
                                               data.qdd[rows]).torque
                        for robot in (model, identified))
-    for j, axis in enumerate(axes[:, 0]):
-        axis.plot(t, data.measured[rows, j], label='measured', lw=1.0, color='k')
-        axis.plot(t, nominal[:, j], label='nominal URDF', lw=0.8, alpha=0.8)
-        axis.plot(t, fitted[:, j], label='identified', lw=0.8, alpha=0.9)
-        axis.set_ylabel(f'{model.joint_names[j]}\n[{force_unit(model.chain.joints[j].type)}]')
-        axis.grid(True, alpha=0.3)
-    axes[0, 0].legend(loc='upper right', fontsize='small', ncol=3)
-    axes[-1, 0].set_xlabel('time [s]')
-    figure.tight_layout()
-    figure.savefig(output)
-    pyplot.close(figure)
+    joint_panels(model, data.time[rows],
+                 [('measured', data.measured[rows], {'lw': 1.0, 'color': 'k'}),
+                  ('nominal URDF', nominal, {'lw': 0.8, 'alpha': 0.8}),
+                  ('identified', fitted, {'lw': 0.8, 'alpha': 0.9})], output, height=1.9)
 
 
 def _parser() -> argparse.ArgumentParser:
