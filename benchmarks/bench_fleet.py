@@ -44,7 +44,6 @@ Run by hand: ``python benchmarks/bench_fleet.py [--bags 16] [--minutes 1] [--par
 from __future__ import annotations
 
 import argparse
-import hashlib
 import math
 import multiprocessing
 import os
@@ -63,6 +62,7 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / 'benchmarks'))
 
 from bench_process_bag import generate  # noqa: E402
+from common import digest  # noqa: E402
 
 #: The ceiling loops' sizes: about 0.3 s each per unit on this machine.
 LOOP_STEPS = 4_000_000
@@ -100,16 +100,6 @@ def run(inputs: Path, output: Path, extra: list[str]) -> tuple[float, float]:
     if result.returncode:
         raise SystemExit(f'{" ".join(command)} failed ({result.returncode}):\n{result.stderr}')
     return elapsed, cpu_of_children() - cpu
-
-
-def digest(output: Path) -> str:
-    """Return a hash of every file under ``output`` (names and bytes), markers excepted."""
-    hasher = hashlib.sha256()
-    for path in sorted(p for p in output.rglob('*') if p.is_file()):
-        if not path.name.endswith('.complete'):
-            hasher.update(str(path.relative_to(output)).encode())
-            hasher.update(path.read_bytes())
-    return hasher.hexdigest()
 
 
 def warm(inputs: Path) -> None:

@@ -30,7 +30,6 @@ Run by hand: ``make bench-startup`` or
 from __future__ import annotations
 
 import argparse
-import hashlib
 import os
 import shutil
 import statistics
@@ -46,7 +45,7 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / 'benchmarks'))
 
 from bench_process_bag import generate  # noqa: E402
-from common import machine  # noqa: E402
+from common import digest, machine  # noqa: E402
 
 FLOOR = 'import numpy; from rosbags.highlevel import AnyReader'
 TOOL = [sys.executable, '-m', 'prr_dynamics_ros.tools.process_bag']
@@ -75,16 +74,6 @@ def interleaved(commands: dict[str, tuple[Sequence[str], Callable[[], None]]],
             command, before = commands[name]
             times[name].append(timed(command, env, before))
     return times
-
-
-def digest(output: Path) -> str:
-    """Return a hash of every file under ``output`` (names and bytes), markers excepted."""
-    hasher = hashlib.sha256()
-    for path in sorted(p for p in output.rglob('*') if p.is_file()):
-        if not path.name.endswith('.complete'):
-            hasher.update(str(path.relative_to(output)).encode())
-            hasher.update(path.read_bytes())
-    return hasher.hexdigest()
 
 
 def show(times: dict[str, list[float]], base: str) -> dict[str, float]:

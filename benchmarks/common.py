@@ -5,6 +5,7 @@ The batch and Pinocchio runs alternate, round by round, and the best round of
 each counts, so that a load change on a shared machine hits both.
 """
 
+import hashlib
 import os
 import platform
 import statistics
@@ -22,6 +23,16 @@ BASELINE = 'Pinocchio called once per sample from Python'
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / 'test'))
+
+
+def digest(output: Path) -> str:
+    """Return a hash of every file under ``output`` (names and bytes), markers excepted."""
+    hasher = hashlib.sha256()
+    for path in sorted(p for p in output.rglob('*') if p.is_file()):
+        if not path.name.endswith('.complete'):
+            hasher.update(str(path.relative_to(output)).encode())
+            hasher.update(path.read_bytes())
+    return hasher.hexdigest()
 
 
 def machine() -> str:
