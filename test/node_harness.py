@@ -194,6 +194,17 @@ class Peer:
                 raise AssertionError(f'timed out after {timeout} s waiting for {what}')
             self.executor.spin_once(timeout_sec=0.01)
 
+    def call(self, service_type, name: str, request, timeout: float = 20.0):
+        """Call service ``name`` of the node from this peer; return the response."""
+        client = self.node.create_client(service_type, name)
+        try:
+            self.spin_until(client.service_is_ready, timeout, f'service {name}')
+            future = client.call_async(request)
+            self.spin_until(future.done, timeout, f'the answer of {name}')
+            return future.result()
+        finally:
+            self.node.destroy_client(client)
+
     def wait_connected(self, timeout: float = 60.0) -> None:
         """Wait until the node has subscribed to the input and published every output."""
         self.spin_until(lambda: self.publisher.get_subscription_count() >= 1

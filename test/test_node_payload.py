@@ -44,30 +44,20 @@ def _message(stamp: int, names, q, qd, effort=None) -> JointState:
     return message
 
 
-def _call(peer: Peer, service_type, name: str, request, timeout: float = 60.0):
-    client = peer.node.create_client(service_type, name)
-    try:
-        peer.spin_until(client.service_is_ready, timeout, f'service {name}')
-        future = client.call_async(request)
-        peer.spin_until(future.done, timeout, f'the answer of {name}')
-        return future.result()
-    finally:
-        peer.node.destroy_client(client)
-
-
 def estimate(peer: Peer, node: str, timeout: float = 180.0) -> Trigger.Response:
     """Call ~/estimate_payload; again while the node is still compiling its kernels."""
     deadline = time.monotonic() + timeout
     while True:
-        response = _call(peer, Trigger, f'{node}/estimate_payload', Trigger.Request())
+        response = peer.call(Trigger, f'{node}/estimate_payload', Trigger.Request(),
+                             timeout=60.0)
         if 'being compiled' not in response.message or time.monotonic() > deadline:
             return response
         time.sleep(1.0)
 
 
 def payload_parameters(peer: Peer, node: str) -> dict:
-    response = _call(peer, GetParameters, f'{node}/get_parameters',
-                     GetParameters.Request(names=list(NAMES)))
+    response = peer.call(GetParameters, f'{node}/get_parameters',
+                         GetParameters.Request(names=list(NAMES)), timeout=60.0)
     return {name: parameter_value_to_python(value)
             for name, value in zip(NAMES, response.values)}
 

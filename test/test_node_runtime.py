@@ -39,28 +39,16 @@ CONFIG = REPO / 'config' / 'prr.yaml'
 PRR_URDF = REPO / 'urdf' / 'prr.urdf'
 
 
-def call(peer: Peer, service_type, name: str, request, timeout: float = 20.0):
-    """Call a service of the node from the test peer; return the response."""
-    client = peer.node.create_client(service_type, name)
-    try:
-        peer.spin_until(client.service_is_ready, timeout, f'service {name}')
-        future = client.call_async(request)
-        peer.spin_until(future.done, timeout, f'the answer of {name}')
-        return future.result()
-    finally:
-        peer.node.destroy_client(client)
-
-
 def set_atomically(peer: Peer, values: dict, node: str = '/inverse_dynamics'):
     request = SetParametersAtomically.Request(
         parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
-    return call(peer, SetParametersAtomically, f'{node}/set_parameters_atomically', request).result
+    return peer.call(SetParametersAtomically, f'{node}/set_parameters_atomically', request).result
 
 
 def set_each(peer: Peer, values: dict, node: str = '/inverse_dynamics'):
     request = SetParameters.Request(
         parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
-    return call(peer, SetParameters, f'{node}/set_parameters', request).results
+    return peer.call(SetParameters, f'{node}/set_parameters', request).results
 
 
 def which_model(peer: Peer, stamp: int, models: list[RobotModel], q) -> int:
@@ -157,8 +145,8 @@ def test_describe_explains_each_parameter(colcon_install, context, processes, pe
     peers.append(peer)
     names = ['payload.mass', 'payload.com', 'link2.mass', 'max_gap', 'input_qos_depth',
              'gravity', 'robot_description_source', 'urdf_gravity']
-    response = call(peer, DescribeParameters, '/inverse_dynamics/describe_parameters',
-                    DescribeParameters.Request(names=names))
+    response = peer.call(DescribeParameters, '/inverse_dynamics/describe_parameters',
+                         DescribeParameters.Request(names=names))
     described = {d.name: d for d in response.descriptors}
     assert all(described[name].description for name in names)
     assert all(described[name].dynamic_typing for name in names)
