@@ -23,24 +23,10 @@ import numpy as np
 
 from bag_tools import joint_state, serialize, write_bag
 import mujoco_truth as truth
-from prr_dynamics_ros.core.robot.chain import Link
-from prr_dynamics_ros.core.robot.inertial import chain_parameters, link_of, link_parameters
+from prr_dynamics_ros.core.robot.inertial import chain_parameters
 from prr_dynamics_ros.core.robot.urdf import urdf_chain
 from prr_dynamics_ros.core.robot.urdf_writer import with_inertials
-
-
-def _perturbed(parameters: np.ndarray, rng, mass: float, com: float,
-               inertia: float) -> np.ndarray:
-    """Return one body's π with CAD-like errors (consistent)."""
-    link = link_of(parameters)
-    moments, axes = np.linalg.eigh(link.inertia)
-    while True:
-        scaled = moments * rng.uniform(1 - inertia, 1 + inertia, 3)
-        if all(2 * scaled[k] <= scaled.sum() for k in range(3)):    # triangle inequality
-            break
-    wrong = Link(link.mass * rng.uniform(1 - mass, 1 + mass),
-                 link.com + rng.uniform(-com, com, 3), (axes * scaled) @ axes.T)
-    return link_parameters(wrong)
+from prr_dynamics_ros.tools.demo_identification import perturbed
 
 
 def cad_urdf(robot: str, seed: int, mass: float = 0.3, com: float = 0.02,
@@ -51,7 +37,7 @@ def cad_urdf(robot: str, seed: int, mass: float = 0.3, com: float = 0.02,
     chain = urdf_chain(text, gravity=gravity, fixed_joints=fixed)
     rng = np.random.default_rng(seed)
     bodies = chain_parameters(chain.chain).reshape(-1, 10)
-    wrong = np.array([_perturbed(p, rng, mass, com, inertia) for p in bodies])
+    wrong = np.array([perturbed(p, rng, mass, com, inertia) for p in bodies])
     if hand_twice and len(chain.links[-1]) > 1:
         bare = urdf_chain(text, gravity=gravity, fixed_joints=fixed,
                           tip_link=chain.links[-1][0])

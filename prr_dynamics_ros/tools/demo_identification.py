@@ -46,29 +46,30 @@ VISCOUS, COULOMB, OFFSET = (40.0, 25.0, 8.0), (30.0, 15.0, 5.0), (12.0, -6.0, 3.
 TRAIN_SECONDS, RATE = 20.0, 1000.0
 
 
+def perturbed(parameters: np.ndarray, rng: np.random.Generator, mass: float = 0.3,
+              com: float = 0.02, inertia: float = 0.3) -> np.ndarray:
+    """
+    Return one body's π (10,) with CAD-like errors, still physically consistent.
+
+    Its mass scaled by up to ±``mass``, its centre of mass moved by up to
+    ±``com`` m per axis, its principal moments scaled by up to ±``inertia``.
+    """
+    link = link_of(parameters)
+    moments, axes = np.linalg.eigh(link.inertia)
+    while True:
+        scaled = moments * rng.uniform(1 - inertia, 1 + inertia, 3)
+        if all(2 * scaled[k] <= scaled.sum() for k in range(3)):   # triangle inequality
+            break
+    return link_parameters(Link(link.mass * rng.uniform(1 - mass, 1 + mass),
+                                link.com + rng.uniform(-com, com, 3), (axes * scaled) @ axes.T))
+
+
 def cad_urdf(text: str, seed: int = 3) -> str:
     """Return URDF ``text`` with CAD-like errors in its inertials (module docstring)."""
     chain = urdf_chain(text, gravity=GRAVITY)
     rng = np.random.default_rng(seed)
-    wrong = []
-    for parameters in chain_parameters(chain.chain).reshape(-1, 10):
-        link = link_of(parameters)
-        moments, axes = np.linalg.eigh(link.inertia)
-        while True:
-            scaled = moments * rng.uniform(0.7, 1.3, 3)
-            if all(2 * scaled[k] <= scaled.sum() for k in range(3)):   # still consistent
-                break
-        wrong.append(link_parameters(Link(link.mass * rng.uniform(0.7, 1.3),
-                                          link.com + rng.uniform(-0.02, 0.02, 3),
-                                          (axes * scaled) @ axes.T)))
+    wrong = [perturbed(p, rng) for p in chain_parameters(chain.chain).reshape(-1, 10)]
     return with_inertials(text, chain.links, np.concatenate(wrong))
-
-
-def played(model, t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray
-           ) -> np.ndarray:
-    """Return the efforts the robot measures along (q, q̇, q̈) at ``t``: τ + friction."""
-    tau = model.inverse_dynamics(q, qd, qdd).torque
-    return tau + np.asarray(VISCOUS) * qd + np.asarray(COULOMB) * np.sign(qd) + OFFSET
 
 
 def run_identification_demo(output_dir: Path) -> str:
@@ -76,7 +77,7 @@ def run_identification_demo(output_dir: Path) -> str:
     work = output_dir / 'identify'
     work.mkdir(parents=True)
     config = package_file('config/prr_urdf.yaml')
-    truth = load_robot(config)
+    truth = load_robot(config).with_parameters(friction=[*VISCOUS, *COULOMB, *OFFSET])
     text = package_file('urdf/prr.urdf').read_text()
     (work / 'cad.urdf').write_text(cad_urdf(text))
     csv = work / 'excitation.csv'
@@ -91,11 +92,12 @@ def run_identification_demo(output_dir: Path) -> str:
     t = np.arange(int(TRAIN_SECONDS * RATE)) / RATE
     rows = [np.interp(t % period, table[:, 0], table[:, 1 + k]) for k in range(3 * n)]
     q, qd, qdd = (np.stack(rows[i * n:(i + 1) * n], axis=1) for i in range(3))
-    write_sensor_bag(work / 'train', truth, t, q, qd, played(truth, t, q, qd, qdd), seed=2)
+    write_sensor_bag(work / 'train', truth, t, q, qd,
+                     truth.inverse_dynamics(q, qd, qdd).torque, seed=2)
     tv = np.arange(int(2 * np.pi * RATE)) / RATE
     qv, qdv, qddv = report_trajectory(tv)
-    write_sensor_bag(work / 'valid', truth, tv, qv, qdv, played(truth, tv, qv, qdv, qddv),
-                     seed=3)
+    write_sensor_bag(work / 'valid', truth, tv, qv, qdv,
+                     truth.inverse_dynamics(qv, qdv, qddv).torque, seed=3)
     arguments = [str(work / 'train'), '--urdf', str(work / 'cad.urdf'), '--gravity',
                  *map(str, GRAVITY), '--validate', str(work / 'valid'), '--output',
                  str(work / 'identified.yaml'), '--json', str(work / 'report.json')]
