@@ -143,6 +143,11 @@ def joint_state(stamp_ns: int, names: Sequence[str], position: Sequence[float],
     return message
 
 
+def report_states(ks: Sequence[int], names: Sequence[str]) -> list[JointState]:
+    """Return the report trajectory's JointStates (stamp, q, q̇) at samples ``ks``."""
+    return [joint_state(sample(k)[0], names, sample(k)[1], sample(k)[2]) for k in ks]
+
+
 def stamp_ns(message: Any) -> int:
     """Header stamp of a message [ns]."""
     return message.header.stamp.sec * 10**9 + message.header.stamp.nanosec
@@ -237,6 +242,10 @@ class Peer:
             self.wait_for_stamps([stamp_ns(m) for m in block if stamp_ns(m) in expected],
                                  timeout)
         self.wait_for_stamps(sorted(expected), timeout)
+
+    def send_samples(self, ks: Sequence[int], names: Sequence[str]) -> None:
+        """:meth:`send` the report trajectory's samples ``ks`` and wait for all their outputs."""
+        self.send(report_states(ks, names), [sample(k)[0] for k in ks])
 
     def outputs(self, stamp: int) -> dict[str, Any]:
         """Return the message on each output topic for input ``stamp`` (must be unique)."""

@@ -279,8 +279,7 @@ def test_recording_with_sim_time(colcon_install, context, processes, peers, tmp_
     k0 = peer.prime(NAMES, 0, each=lambda: clock.publish(tick))  # /clock is best effort
     clock.publish(tick)
     ks = list(range(k0, k0 + 60))
-    peer.send([joint_state(sample(k)[0], NAMES, sample(k)[1], sample(k)[2]) for k in ks],
-              [sample(k)[0] for k in ks])
+    peer.send_samples(ks, NAMES)
     assert node.stop(stop_signal) == 0
     inputs = k0 + len(ks)  # every input the test published, the priming ones included
     typestore = get_typestore(Stores.ROS2_JAZZY)
@@ -406,8 +405,7 @@ def test_both_rclpy_paths_publish_the_same(colcon_install, context, processes, p
     public.wait_connected()
     k0 = public.prime(NAMES, fast.prime(NAMES, -50))
     ks = range(k0, k0 + 200)
-    fast.send([joint_state(sample(k)[0], NAMES, sample(k)[1], sample(k)[2]) for k in ks],
-              [sample(k)[0] for k in ks])
+    fast.send_samples(ks, NAMES)
     for peer in (fast, public):
         peer.wait_for_stamps([sample(k)[0] for k in ks])
     for k in ks:

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
-from node_harness import (joint_state, Peer, reference_model, sample, stamp_ns,
+from node_harness import (joint_state, Peer, reference_model, report_states, sample, stamp_ns,
                           start_node)
 import numpy as np
 import pytest
@@ -65,10 +65,6 @@ def which_model(peer: Peer, stamp: int, models: list[RobotModel], q) -> int:
     return matches[0] if len(matches) == 1 else -1
 
 
-def messages(ks):
-    return [joint_state(sample(k)[0], NAMES, sample(k)[1], sample(k)[2]) for k in ks]
-
-
 def test_payload_and_gravity_changed_while_input_flows(colcon_install, context, processes,
                                                        peers, tmp_path):
     node = start_node(colcon_install, processes, tmp_path)
@@ -80,7 +76,7 @@ def test_payload_and_gravity_changed_while_input_flows(colcon_install, context, 
            'payload.inertia': [0.05, 0.0, 0.0, 0.04, 0.0, 0.03], 'gravity': [0.0, -9.81, 0.0]}
     models = [reference_model(), reference_model(**new)]
     ks = list(range(k0, k0 + 600))
-    batch = messages(ks)
+    batch = report_states(ks, NAMES)
     client = peer.node.create_client(SetParametersAtomically,
                                      '/inverse_dynamics/set_parameters_atomically')
     peer.spin_until(client.service_is_ready, 20, 'the parameter service')
@@ -102,7 +98,7 @@ def test_payload_and_gravity_changed_while_input_flows(colcon_install, context, 
     # After the change: later samples are the new model, by the core's full check
     k1 = ks[-1] + 1
     later = list(range(k1, k1 + 100))
-    peer.send(messages(later), [sample(k)[0] for k in later])
+    peer.send_samples(later, NAMES)
     assert {which_model(peer, sample(k)[0], models, sample(k)[1]) for k in later} == {1}
     assert node.stop() == 0
     log = node.output()
@@ -133,7 +129,7 @@ def test_bad_changes_refused_and_model_untouched(colcon_install, context, proces
     assert not result.successful and reason in result.reason, result.reason
     k0 = peer.prime(NAMES, -50)
     ks = list(range(k0, k0 + 50))
-    peer.send(messages(ks), [sample(k)[0] for k in ks])
+    peer.send_samples(ks, NAMES)
     assert {which_model(peer, sample(k)[0], [reference_model()], sample(k)[1]) for k in ks} == {0}
     assert node.stop() == 0
     assert 'parameters changed' not in node.output()
@@ -316,7 +312,7 @@ def test_robot_description_from_topic(colcon_install, context, processes, peers,
     models = [reference_model(), reference_model(**{'link3.mass': 20.0})]
     k0 = peer.prime(NAMES, -50)
     ks = list(range(k0, k0 + 50))
-    peer.send(messages(ks), [sample(k)[0] for k in ks])
+    peer.send_samples(ks, NAMES)
     assert {which_model(peer, sample(k)[0], models, sample(k)[1]) for k in ks} == {0}
     # a new description reloads the model; bad ones are ignored
     publisher.publish(String(data=_description(link3=20.0)))
@@ -328,7 +324,7 @@ def test_robot_description_from_topic(colcon_install, context, processes, peers,
                         20, f'refusal {count}')
     k1 = ks[-1] + 1
     later = list(range(k1, k1 + 50))
-    peer.send(messages(later), [sample(k)[0] for k in later])
+    peer.send_samples(later, NAMES)
     assert {which_model(peer, sample(k)[0], models, sample(k)[1]) for k in later} == {1}
     assert node.stop() == 0
     log = node.output()
@@ -368,7 +364,7 @@ def test_tool_wrench_applied_refused_and_expired(colcon_install, context, proces
     wrenches.publish(_wrench('link2', force, moment))
     peer.spin_until(lambda: 'applying the wrench' in node.output(), 20, 'the wrench applied')
     ks = list(range(k0, k0 + 100))
-    peer.send(messages(ks), [sample(k)[0] for k in ks])
+    peer.send_samples(ks, NAMES)
     peer.spin_until(lambda: all(sample(k)[0] in terms for k in ks), 20, 'wrench terms')
     body, f, mu = body_wrench(link_frames(None, model.chain)['link2'], force, moment)
     for k in ks:
@@ -384,7 +380,7 @@ def test_tool_wrench_applied_refused_and_expired(colcon_install, context, proces
     time.sleep(3.2)  # the wrench expires (by arrival time)
     k1 = ks[-1] + 1
     later = list(range(k1, k1 + 50))
-    peer.send(messages(later), [sample(k)[0] for k in later])
+    peer.send_samples(later, NAMES)
     assert not any(sample(k)[0] in terms for k in later)
     assert node.stop() == 0
     log = node.output()
@@ -413,7 +409,7 @@ def test_payload_changes_compile_nothing(colcon_install, context, processes, pee
         results = set_each(peer, {'payload.mass': mass, 'payload.com': [0.1, 0.0, 0.0]})
         assert all(r.successful for r in results), [r.reason for r in results]
         ks = list(range(k, k + 30))
-        peer.send(messages(ks), [sample(j)[0] for j in ks])
+        peer.send_samples(ks, NAMES)
         model = reference_model(**{'payload.mass': mass, 'payload.com': [0.1, 0.0, 0.0]})
         assert {which_model(peer, sample(j)[0], [model], sample(j)[1]) for j in ks} == {0}
         k = ks[-1] + 1
@@ -441,11 +437,11 @@ def test_a_new_structure_runs_numpy_kernels_until_compiled(colcon_install, conte
     while 'compiled kernels of the new robot installed' not in node.output():
         assert time.monotonic() < deadline, node.output()
         ks = list(range(k, k + 20))
-        peer.send(messages(ks), [sample(j)[0] for j in ks])
+        peer.send_samples(ks, NAMES)
         assert {which_model(peer, sample(j)[0], models, sample(j)[1]) for j in ks} == {1}
         k = ks[-1] + 1
     ks = list(range(k, k + 50))
-    peer.send(messages(ks), [sample(j)[0] for j in ks])
+    peer.send_samples(ks, NAMES)
     assert {which_model(peer, sample(j)[0], models, sample(j)[1]) for j in ks} == {1}
     assert len(_libraries(cache)) == 2
     assert node.stop() == 0
@@ -462,7 +458,7 @@ def test_coriolis_matrix_output(colcon_install, context, processes, peers, tmp_p
     peer.wait_connected()
     k = peer.prime(NAMES, -50)
     ks = list(range(k, k + 40))
-    peer.send(messages(ks), [sample(j)[0] for j in ks])
+    peer.send_samples(ks, NAMES)
     model = reference_model()
     for j in ks:
         outputs = peer.outputs(sample(j)[0])

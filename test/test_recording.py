@@ -22,7 +22,7 @@ from pathlib import Path
 
 from bag_tools import complete_mcap_messages, read_bag
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from node_harness import joint_state, Peer, Process, run, sample, start_node
+from node_harness import Peer, Process, run, start_node
 import pytest
 from rclpy.qos import QoSProfile
 import yaml
@@ -144,10 +144,9 @@ def test_write_failure_stops_the_recording_not_the_node(colcon_install, context,
     peer.wait_connected()
     k0 = peer.prime(NAMES, 0)
     ks = list(range(k0, k0 + 4000))   # about 4 MB recorded: the limit is hit on the way
-    messages = [joint_state(sample(k)[0], NAMES, sample(k)[1], sample(k)[2]) for k in ks]
     # a flush of the first 300 before the limit, however fast the node records (sqlite3
     # commits each second: a limit hit within the first transaction would leave nothing)
-    peer.send(messages[:300], [sample(k)[0] for k in ks[:300]])
+    peer.send_samples(ks[:300], NAMES)
 
     def flushed() -> int:
         statuses = {s.name: s for s in received[-1].status} if received else {}
@@ -157,7 +156,7 @@ def test_write_failure_stops_the_recording_not_the_node(colcon_install, context,
 
     # each sample is its input and five outputs at least
     peer.spin_until(lambda: flushed() >= 5 * 300, 10.0, 'a flush of the first 300 samples')
-    peer.send(messages[300:], [sample(k)[0] for k in ks[300:]])
+    peer.send_samples(ks[300:], NAMES)
     errors = [line for line in node.output().splitlines() if '[ERROR]' in line]
     assert len(errors) == 1, node.output()
     failure = 'File too large' if storage == 'mcap' else 'disk I/O error'   # sqlite's EFBIG
@@ -166,8 +165,7 @@ def test_write_failure_stops_the_recording_not_the_node(colcon_install, context,
     assert status.level == DiagnosticStatus.ERROR and failure in status.message
     # still publishing after the failure: a sample sent now comes out
     later = ks[-1] + 1
-    peer.send([joint_state(sample(later)[0], NAMES, sample(later)[1], sample(later)[2])],
-              [sample(later)[0]])
+    peer.send_samples([later], NAMES)
     assert node.stop() == 1   # its bag is not complete
     output = node.output()
     assert 'Traceback' not in output and 'FATAL' not in output, output
@@ -201,8 +199,7 @@ def test_sigkill_loses_nothing_that_was_flushed(colcon_install, context, process
     peer.wait_connected()
     k0 = peer.prime(NAMES, 0)
     ks = list(range(k0, k0 + 1500))
-    peer.send([joint_state(sample(k)[0], NAMES, sample(k)[1], sample(k)[2]) for k in ks],
-              [sample(k)[0] for k in ks])
+    peer.send_samples(ks, NAMES)
     sent = ks[-1] + 1   # every input, the priming ones included
     _wait_for(lambda: _metadata_count(bag, INPUT) >= sent, 30,
               f'metadata.yaml to count the {sent} inputs (it counts '
@@ -235,8 +232,7 @@ def test_without_rosbags_private_api_the_node_warns_and_records(colcon_install, 
     peer.wait_connected()
     k0 = peer.prime(NAMES, 0)
     ks = list(range(k0, k0 + 200))
-    peer.send([joint_state(sample(k)[0], NAMES, sample(k)[1], sample(k)[2]) for k in ks],
-              [sample(k)[0] for k in ks])
+    peer.send_samples(ks, NAMES)
     assert (bag / 'metadata.yaml').is_file()   # kept current; the data waits for 1 MiB
     assert node.stop() == 0
     warnings = [line for line in node.output().splitlines() if '[WARN]' in line]
