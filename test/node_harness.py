@@ -17,7 +17,8 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.client import Client
+from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -31,6 +32,8 @@ from prr_dynamics_ros.core.robot.prr import report_trajectory
 T0_NS = 1_700_000_000_000_000_000
 #: 1 kHz samples.
 DT_NS = 1_000_000
+#: Seconds before :meth:`Peer.call` sends an unanswered request again.
+RESEND = 3.0
 TERMS = ('torque', 'inertia', 'coriolis', 'gravity')
 #: The reference robot's parameters in the source tree.
 CONFIG = Path(__file__).resolve().parent.parent / 'config' / 'prr.yaml'
@@ -153,6 +156,37 @@ def stamp_ns(message: Any) -> int:
     return message.header.stamp.sec * 10**9 + message.header.stamp.nanosec
 
 
+def call(client: Client, executor: Executor, request: Any, timeout: float = 20.0,
+         each: Callable[[], None] = lambda: None) -> Any:
+    """
+    Send ``request`` from ``client`` once its service is ready; return the response.
+
+    ``each()`` runs between spins of ``executor`` (to keep input flowing during
+    the call). A request not answered within ``RESEND`` s is sent again: Fast DDS
+    drops a response when the node's response writer has not yet matched the
+    client's response reader (the service discovery race of ros2/ros2#1253),
+    which a loaded machine shows right after the node starts. The node's
+    services are idempotent, so a repeated request changes nothing.
+    """
+    deadline = time.monotonic() + timeout
+    name = client.service_name
+    while not client.service_is_ready():
+        if time.monotonic() > deadline:
+            raise AssertionError(f'timed out after {timeout} s waiting for service {name}')
+        executor.spin_once(timeout_sec=0.01)
+    futures = []
+    while not any(future.done() for future in futures):
+        if time.monotonic() > deadline:
+            raise AssertionError(f'timed out after {timeout} s waiting for the answer of {name}'
+                                 f' ({len(futures)} requests sent)')
+        futures.append(client.call_async(request))
+        resend = min(time.monotonic() + RESEND, deadline)
+        while not any(future.done() for future in futures) and time.monotonic() < resend:
+            each()
+            executor.spin_once(timeout_sec=0.01)
+    return next(future for future in futures if future.done()).result()
+
+
 class Peer:
     """
     The test's side of the node: a publisher on its input, subscribers on every output.
@@ -199,14 +233,12 @@ class Peer:
                 raise AssertionError(f'timed out after {timeout} s waiting for {what}')
             self.executor.spin_once(timeout_sec=0.01)
 
-    def call(self, service_type, name: str, request, timeout: float = 20.0):
-        """Call service ``name`` of the node from this peer; return the response."""
+    def call(self, service_type, name: str, request, timeout: float = 20.0,
+             each: Callable[[], None] = lambda: None):
+        """Call service ``name`` of the node from this peer (:func:`call`); return the response."""
         client = self.node.create_client(service_type, name)
         try:
-            self.spin_until(client.service_is_ready, timeout, f'service {name}')
-            future = client.call_async(request)
-            self.spin_until(future.done, timeout, f'the answer of {name}')
-            return future.result()
+            return call(client, self.executor, request, timeout, each)
         finally:
             self.node.destroy_client(client)
 

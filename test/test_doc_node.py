@@ -17,7 +17,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from node_harness import Process
+from node_harness import call, Process
 import pytest
 import rclpy
 from rcl_interfaces.srv import ListParameters
@@ -108,10 +108,7 @@ def advertised(colcon_install, context, tmp_path_factory) -> Advertised:
             assert node.popen.poll() is None, node.output()
             assert time.monotonic() < deadline, 'no list_parameters service: ' + node.output()
             executor.spin_once(timeout_sec=0.05)
-        future = service.call_async(ListParameters.Request())
-        executor.spin_until_future_complete(future, timeout_sec=20)
-        assert future.done(), 'list_parameters did not answer'
-        names = sorted(future.result().result.names)
+        names = sorted(call(service, executor, ListParameters.Request()).result.names)
 
         def complete(topics, services) -> bool:   # the input is subscribed last
             return (f'/{NODE}/estimate_payload' in dict(services)

@@ -11,6 +11,7 @@ computed a sample.
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from pathlib import Path
@@ -77,19 +78,20 @@ def test_payload_and_gravity_changed_while_input_flows(colcon_install, context, 
     models = [reference_model(), reference_model(**new)]
     ks = list(range(k0, k0 + 600))
     batch = report_states(ks, NAMES)
-    client = peer.node.create_client(SetParametersAtomically,
-                                     '/inverse_dynamics/set_parameters_atomically')
-    peer.spin_until(client.service_is_ready, 20, 'the parameter service')
-    for message in batch[:200]:
+    pending = iter(batch)
+    for message in itertools.islice(pending, 200):
         peer.publisher.publish(message)
-    future = client.call_async(SetParametersAtomically.Request(
-        parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in new.items()]))
-    for start_at in range(200, 600, 20):  # input keeps flowing while the change is applied
-        for message in batch[start_at:start_at + 20]:
+
+    def publish_more() -> None:   # input keeps flowing while the change is applied
+        for message in itertools.islice(pending, 20):
             peer.publisher.publish(message)
-        peer.executor.spin_once(timeout_sec=0.005)
-    peer.spin_until(future.done, 20, 'the parameter change')
-    assert future.result().result.successful, future.result().result.reason
+    result = peer.call(SetParametersAtomically, '/inverse_dynamics/set_parameters_atomically',
+                       SetParametersAtomically.Request(parameters=[
+                           Parameter(k, value=v).to_parameter_msg() for k, v in new.items()]),
+                       each=publish_more).result
+    assert result.successful, result.reason
+    for message in pending:
+        peer.publisher.publish(message)
     peer.wait_for_stamps([stamp_ns(m) for m in batch])
     labels = [which_model(peer, sample(k)[0], models, sample(k)[1]) for k in ks]
     assert -1 not in labels, 'a sample matched neither model (or mixed them)'
