@@ -12,6 +12,7 @@ messages in it, and every input the node handled has all its outputs in it.
 from __future__ import annotations
 
 import ast
+import os
 import random
 import re
 import shutil
@@ -23,6 +24,8 @@ from pathlib import Path
 
 from node_harness import Process
 import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile
 from rosbags.rosbag2 import Reader
 from sensor_msgs.msg import JointState
@@ -90,26 +93,6 @@ class Run:
         processes.append(process)
         return cls(name, topic, bag, process)
 
-    def wait_flowing(self, context, timeout: float = 30.0) -> None:
-        """Return once the node published an output (the input is flowing through it)."""
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        node = rclpy.create_node(f'watch_{self.name}', context=context)
-        got = []
-        node.create_subscription(JointState, f'/{self.name}/torque', got.append,
-                                 QoSProfile(depth=10))
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        deadline = time.monotonic() + timeout
-        try:
-            while not got:
-                assert self.process.popen.poll() is None, self.process.output()
-                assert time.monotonic() < deadline, f'no output from {self.name}'
-                executor.spin_once(timeout_sec=0.05)
-        finally:
-            executor.shutdown()
-            node.destroy_node()
-
     def check(self) -> str:
         """Assert a clean exit (code 0, no traceback) and a complete bag; return the output."""
         code = self.process.wait(timeout=30)
@@ -119,6 +102,42 @@ class Run:
             assert word not in output, f'{word!r} in the output of {self.name}:\n{output}'
         check_bag(self.bag, self.topic, output)
         return output
+
+
+class Watcher:
+    """
+    The test process's node that waits for each run's first output.
+
+    One node for the module, never destroyed while the runs' outputs flow:
+    destroying a node that had subscribed to a flooded node's outputs once
+    hung the test process inside rclpy's ``Node.destroy_node`` (CI, 16 min).
+    Each subscription lives while it waits.
+    """
+
+    def __init__(self, context: rclpy.Context) -> None:
+        self.node = rclpy.create_node(f'shutdown_watcher_{os.getpid()}', context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+
+    def wait_flowing(self, run: Run, timeout: float = 30.0) -> None:
+        """Return once ``run``'s node published an output (the input is flowing through it)."""
+        got = []
+        subscription = self.node.create_subscription(
+            JointState, f'/{run.name}/torque', got.append, QoSProfile(depth=1))
+        deadline = time.monotonic() + timeout
+        try:
+            while not got:
+                assert run.process.popen.poll() is None, run.process.output()
+                assert time.monotonic() < deadline, f'no output from {run.name}'
+                self.executor.spin_once(timeout_sec=0.05)
+        finally:
+            self.node.destroy_subscription(subscription)
+
+
+@pytest.fixture(scope='module')
+def watcher(context: rclpy.Context) -> Watcher:
+    """The module's :class:`Watcher` (its node goes with the module's context)."""
+    return Watcher(context)
 
 
 def check_bag(bag: Path, topic: str, output: str) -> None:
@@ -141,7 +160,7 @@ def check_bag(bag: Path, topic: str, output: str) -> None:
     assert set(metadata.values()) == {published}, metadata
 
 
-def batches(colcon_install, tmp_path, processes, context, label: str, topics: list[str],
+def batches(colcon_install, tmp_path, processes, watcher, label: str, topics: list[str],
             signals: list[list[int]], delays: list[float], seed: int, parallel: int = 5
             ) -> None:
     """
@@ -158,7 +177,7 @@ def batches(colcon_install, tmp_path, processes, context, label: str, topics: li
         runs = [Run.start(colcon_install, tmp_path, f'{label}_{i}', topics[i], processes)
                 for i in range(start, min(start + parallel, len(topics)))]
         for run in runs:
-            run.wait_flowing(context)
+            watcher.wait_flowing(run)
         for run in runs:
             i = int(run.name.rsplit('_', 1)[1])
             time.sleep(chooser.uniform(0.05, 0.5))
@@ -176,23 +195,23 @@ def batches(colcon_install, tmp_path, processes, context, label: str, topics: li
 
 @pytest.mark.parametrize('rate', ['1khz', 'max'])
 def test_sigint_mid_stream_exits_cleanly_with_complete_bag(
-        colcon_install, context, feeders, processes, tmp_path, rate):
+        colcon_install, watcher, feeders, processes, tmp_path, rate):
     runs = 10
-    batches(colcon_install, tmp_path, processes, context, f'int_{rate}', [feeders[rate]] * runs,
+    batches(colcon_install, tmp_path, processes, watcher, f'int_{rate}', [feeders[rate]] * runs,
             [[signal.SIGINT]] * runs, [0.0] * runs, seed=runs)
 
 
-def test_second_sigint_during_shutdown_ignored(colcon_install, context, feeders, processes,
+def test_second_sigint_during_shutdown_ignored(colcon_install, watcher, feeders, processes,
                                                tmp_path):
     delays = [0.0005, 0.002, 0.005, 0.02, 0.05]
-    batches(colcon_install, tmp_path, processes, context, 'double',
+    batches(colcon_install, tmp_path, processes, watcher, 'double',
             [feeders['max'], feeders['1khz']] * 2 + [feeders['max']], [[signal.SIGINT] * 2] * 5,
             delays, seed=2)
 
 
-def test_sigterm_exits_cleanly_with_complete_bag(colcon_install, context, feeders, processes,
+def test_sigterm_exits_cleanly_with_complete_bag(colcon_install, watcher, feeders, processes,
                                                  tmp_path):
-    batches(colcon_install, tmp_path, processes, context, 'term',
+    batches(colcon_install, tmp_path, processes, watcher, 'term',
             [feeders['max'], feeders['1khz']] * 2 + [feeders['max']],
             [[signal.SIGTERM], [signal.SIGTERM], [signal.SIGINT, signal.SIGTERM],
              [signal.SIGTERM, signal.SIGINT], [signal.SIGTERM, signal.SIGTERM]],
@@ -230,7 +249,7 @@ def test_trajectory_publisher_stops_cleanly_at_any_rate(colcon_install, processe
         assert int(re.search(r'published (\d+) messages', output).group(1)) > 0, output
 
 
-def test_ros2_launch_ctrl_c(colcon_install, context, feeders, processes, tmp_path):
+def test_ros2_launch_ctrl_c(colcon_install, watcher, feeders, processes, tmp_path):
     """Ctrl-C of ``ros2 launch``: the node gets SIGINT from the terminal and from launch."""
     ros2 = Path(sys.executable).with_name('ros2')
     if not ros2.exists() and shutil.which('ros2') is None:
@@ -254,7 +273,7 @@ def generate_launch_description():
               Process(colcon_install, str(ros2), ['launch', str(launch_file)],
                       tmp_path / 'launch.log', group=True))
     processes.append(run.process)
-    run.wait_flowing(context)
+    watcher.wait_flowing(run)
     time.sleep(0.3)
     run.process.signal_group(signal.SIGINT)
     output = run.check()
@@ -262,7 +281,7 @@ def generate_launch_description():
 
 
 def test_a_bag_that_cannot_be_written_ends_the_node_with_one_line_and_exit_1(
-        colcon_install, context, feeders, processes, tmp_path):
+        colcon_install, watcher, feeders, processes, tmp_path):
     """
     The recording's directory removed while the node runs: its bag cannot be written.
 
@@ -273,7 +292,7 @@ def test_a_bag_that_cannot_be_written_ends_the_node_with_one_line_and_exit_1(
     exits 1: its bag is not complete.
     """
     run = Run.start(colcon_install, tmp_path, 'unclosable', feeders['1khz'], processes)
-    run.wait_flowing(context)
+    watcher.wait_flowing(run)
     shutil.rmtree(run.bag)
     run.process.signal_group(signal.SIGINT)
     code = run.process.wait(timeout=30)
