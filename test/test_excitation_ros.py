@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import csv
+import os
 import re
 import signal
 import time
 
 import numpy as np
 from node_harness import Peer, Process, run, start_node, stamp_ns
+import pytest
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
@@ -17,6 +19,8 @@ from bag_tools import REPO
 from prr_dynamics_ros import load_urdf
 from prr_dynamics_ros.core.identification.excitation import Bounds, ExcitationProblem
 from prr_dynamics_ros.io.trajectory_csv import write_trajectory_csv
+from prr_dynamics_ros.tools import excitation_trajectory
+from prr_dynamics_ros.tools.cli import Staged
 
 PRR_URDF = REPO / 'urdf' / 'prr.urdf'
 NAMES = ['joint1', 'joint2', 'joint3']
@@ -150,7 +154,32 @@ def test_a_stop_signal_while_waiting_for_a_subscriber(colcon_install, tmp_path):
             assert tool.stop(sig) == code, tool.output()
         finally:
             tool.kill()
-        assert tool.output().endswith(f'excitation_trajectory: {word}; not published\n'), \
-            tool.output()
+        # The signal lands while waiting, or as the CSV is renamed into place (then the tool
+        # also says it is complete): either way the last line says it was not published.
+        last = tool.output().splitlines()[-1]
+        assert last.startswith(f'excitation_trajectory: {word};') \
+            and last.endswith('; not published'), tool.output()
         assert 'Traceback' not in tool.output()
         assert len(output.read_text().splitlines()) == 1002  # complete
+
+
+@pytest.mark.parametrize('sig, code, word', [(signal.SIGINT, 130, 'interrupted'),
+                                             (signal.SIGTERM, 143, 'terminated')])
+def test_a_stop_signal_as_the_csv_is_written_says_not_published(tmp_path, monkeypatch, capsys,
+                                                                sig, code, word):
+    # The stop comes as the CSV is renamed into place, before publishing starts: the CSV is
+    # complete, and the stop line says so and that nothing was published.
+    output = tmp_path / 'excitation.csv'
+    commit = Staged.commit
+
+    def then_signal(self):
+        commit(self)
+        os.kill(os.getpid(), sig)
+
+    monkeypatch.setattr(Staged, 'commit', then_signal)
+    assert excitation_trajectory.main(
+        ['--urdf', str(PRR_URDF), '--duration', '1', '--starts', '1', '--iterations', '3',
+         '--output', str(output), '--publish', '/nobody/joint_trajectory', '--wait', '60']) == code
+    assert capsys.readouterr().err == (f'excitation_trajectory: {word}; the outputs were complete '
+                                       'and are written; not published\n')
+    assert len(output.read_text().splitlines()) == 1002

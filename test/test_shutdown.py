@@ -136,7 +136,7 @@ class Watcher:
 
 @pytest.fixture(scope='module')
 def watcher(context: rclpy.Context) -> Watcher:
-    """The module's :class:`Watcher` (its node goes with the module's context)."""
+    """Return the module's :class:`Watcher` (its node goes with the module's context)."""
     return Watcher(context)
 
 

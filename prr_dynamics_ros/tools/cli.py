@@ -270,7 +270,7 @@ class _Deferrable:
 
 
 def write_outputs(prog: str, work: Callable[[Staged], None],
-                  errors: tuple[type[Exception], ...]) -> int:
+                  errors: tuple[type[Exception], ...], undone: str = '') -> int:
     """
     Run a tool's ``work`` with its files staged; return the tool's exit code.
 
@@ -281,10 +281,15 @@ def write_outputs(prog: str, work: Callable[[Staged], None],
     then nothing is written.  Once ``work`` is over, a stop signal no longer
     interrupts: the files are renamed into place and the temporary ones
     removed (a signal during the clean-up would otherwise leave them and a
-    traceback), and then the stop line says what :meth:`Staged.outcome` does.
+    traceback), and then the stop line says what :meth:`Staged.outcome` does,
+    and ``undone``: what the tool would have done after writing (e.g. ``not
+    published``).
     """
     staged = Staged()
     stops = _Deferrable()
+
+    def left() -> str:
+        return '; '.join(filter(None, (staged.outcome(), undone)))
     with stop_signals(stops.handle):
         try:
             try:
@@ -295,10 +300,10 @@ def write_outputs(prog: str, work: Callable[[Staged], None],
         except errors as error:
             return report_error(prog, error)
         except KeyboardInterrupt as interrupt:
-            return report_stop(prog, interrupt, staged.outcome())
+            return report_stop(prog, interrupt, left())
         finally:
             staged.discard()
     if stops.received:
         stop = Terminated() if stops.received[0] == signal.SIGTERM else Interrupted()
-        return report_stop(prog, stop, staged.outcome())
+        return report_stop(prog, stop, left())
     return 0

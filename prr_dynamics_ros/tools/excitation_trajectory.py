@@ -286,7 +286,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     with stop_signals():  # from the end of write_outputs' to the end of publishing
         try:
-            code = write_outputs(PROG, work, (ConfigError, ExcitationError, OSError))
+            code = write_outputs(PROG, work, (ConfigError, ExcitationError, OSError),
+                                 'not published' if args.publish else '')
             if code == 0 and args.output is not None:
                 print(f'{PROG}: wrote {args.output} ({found["samples"]} samples at '
                       f'{args.rate:g} Hz)', flush=True)
