@@ -76,23 +76,27 @@ def test_payload_and_gravity_changed_while_input_flows(colcon_install, context, 
     new = {'payload.mass': 7.5, 'payload.com': [0.2, 0.05, 0.0],
            'payload.inertia': [0.05, 0.0, 0.0, 0.04, 0.0, 0.03], 'gravity': [0.0, -9.81, 0.0]}
     models = [reference_model(), reference_model(**new)]
-    ks = list(range(k0, k0 + 600))
-    batch = report_states(ks, NAMES)
-    pending = iter(batch)
-    for message in itertools.islice(pending, 200):
-        peer.publisher.publish(message)
+    upcoming = itertools.count(k0)
+    ks: list[int] = []
+    base = len(peer.received[peer.torque_topic])
 
-    def publish_more() -> None:   # input keeps flowing while the change is applied
-        for message in itertools.islice(pending, 20):
+    def publish(count: int) -> None:
+        more = list(itertools.islice(upcoming, count))
+        for message in report_states(more, NAMES):
             peer.publisher.publish(message)
+        ks.extend(more)
+
+    def keep_flowing() -> None:   # until the change is answered, at most 200 samples waiting
+        if len(ks) - (len(peer.received[peer.torque_topic]) - base) < 200:
+            publish(20)
+    publish(200)
     result = peer.call(SetParametersAtomically, '/inverse_dynamics/set_parameters_atomically',
                        SetParametersAtomically.Request(parameters=[
                            Parameter(k, value=v).to_parameter_msg() for k, v in new.items()]),
-                       each=publish_more).result
+                       each=keep_flowing).result
     assert result.successful, result.reason
-    for message in pending:
-        peer.publisher.publish(message)
-    peer.wait_for_stamps([stamp_ns(m) for m in batch])
+    publish(200)   # the change was applied before the answer: these are the new model's
+    peer.wait_for_stamps([sample(k)[0] for k in ks])
     labels = [which_model(peer, sample(k)[0], models, sample(k)[1]) for k in ks]
     assert -1 not in labels, 'a sample matched neither model (or mixed them)'
     switch = labels.index(1)
@@ -104,7 +108,9 @@ def test_payload_and_gravity_changed_while_input_flows(colcon_install, context, 
     assert {which_model(peer, sample(k)[0], models, sample(k)[1]) for k in later} == {1}
     assert node.stop() == 0
     log = node.output()
-    assert log.count('parameters changed at runtime') == 1, log
+    # One line per request, naming all four (a request repeated by Peer.call logs again)
+    changes = [line for line in log.splitlines() if 'parameters changed at runtime' in line]
+    assert changes and all(', '.join(new) in line for line in changes), log
     assert 'payload 7.5 kg' in log and 'Traceback' not in log
 
 
