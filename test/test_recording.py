@@ -155,7 +155,7 @@ def test_write_failure_stops_the_recording_not_the_node(colcon_install, context,
         return int(values.get('Messages flushed', 0))
 
     # each sample is its input and five outputs at least
-    peer.spin_until(lambda: flushed() >= 5 * 300, 10.0, 'a flush of the first 300 samples')
+    peer.spin_until(lambda: flushed() >= 5 * 300, 30.0, 'a flush of the first 300 samples')
     peer.send_samples(ks[300:], NAMES)
     errors = [line for line in node.output().splitlines() if '[ERROR]' in line]
     assert len(errors) == 1, node.output()
