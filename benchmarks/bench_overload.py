@@ -16,13 +16,21 @@ process so that they share the machine's load:
   the parent of the commit that added the bound, ``ros/callbacks.py``: the node
   whose memory grows), the default executor.
 
-and the ratios of the throughputs.  ``python benchmarks/bench_overload.py
---seconds 60`` is the issue's measurement; run by hand, not in CI.
+* ``take-only``: no node, the ceiling of any callback: a process with rclpy's
+  EventsExecutor and a raw subscription of the node's input QoS whose callback
+  only counts; it prints how many messages per second the executor hands it
+  under the same flood.
+
+and the ratios of the throughputs (and, with ``take-only``, the messages the
+bounded node took per second, processed or dropped as overload, against that
+ceiling).  ``python benchmarks/bench_overload.py --seconds 60`` is the
+issue's measurement; run by hand, not in CI.
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
 import json
 import math
 import os
@@ -38,6 +46,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 FLOOD = REPO / 'test' / 'flood.py'
 SUMMARY = re.compile(r'(\d+) samples published, (\d+) warming up, dropped: (.*), restarts')
+TAKEN = re.compile(r'taken (\d+) in')
 
 
 def rss_mib(pid: int) -> float:
@@ -72,6 +81,37 @@ def _env(code: Path) -> dict[str, str]:
     return env
 
 
+def role_take_only(topic: str) -> None:
+    """Count the messages rclpy's EventsExecutor hands a callback on ``topic``; print at SIGINT."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.experimental import EventsExecutor
+    from rclpy.qos import QoSProfile
+    from sensor_msgs.msg import JointState
+
+    from prr_dynamics_ros.params.node import INPUT_QOS_DEPTH
+
+    rclpy.init()
+    node = rclpy.create_node('bench_overload_take_only')
+    taken = [0, 0]   # before and during the flood
+    matched = [False]
+
+    def count(data: bytes) -> None:
+        taken[matched[0]] += 1
+    subscription = node.create_subscription(JointState, topic, count,
+                                            QoSProfile(depth=INPUT_QOS_DEPTH), raw=True)
+    executor = EventsExecutor()
+    executor.add_node(node)
+    began = time.monotonic()
+    try:
+        while True:
+            matched[0] = matched[0] or subscription.get_publisher_count() > 0
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    print(f'taken {taken[1]} in {time.monotonic() - began:.3f} s', flush=True)
+
+
 def run(label: str, code: Path, executor: str, seconds: float, every: float,
         workdir: Path, record: bool, parameters: tuple[str, ...] = ()) -> dict:
     """One flood of ``seconds`` on the node of ``code`` (``-p`` ``parameters``); its figures."""
@@ -79,6 +119,8 @@ def run(label: str, code: Path, executor: str, seconds: float, every: float,
     bag = workdir / f'{label}_bag'
     args = [sys.executable, '-m', 'prr_dynamics_ros.ros.node', '--ros-args',
             '-r', f'joint_states:={topic}', '-p', f'executor:={executor}']
+    if executor == 'take':
+        args, record = [sys.executable, __file__, '--role', 'take-only', '--topic', topic], False
     if record:
         args += ['-p', f'record_bag:={bag}']
     for parameter in parameters:
@@ -112,8 +154,12 @@ def run(label: str, code: Path, executor: str, seconds: float, every: float,
     log.close()
     found = SUMMARY.search(text)
     published = int(found.group(1)) if found else -1
+    if executor == 'take':
+        taken = TAKEN.search(text)
+        published = int(taken.group(1)) if taken else -1
     third = [rss for t, rss in samples if t >= seconds / 3]
-    result = {'label': label, 'exit': code_, 'sent': sent['sent'],
+    result = {'label': label, 'exit': code_, 'sent': sent['sent'], 'seconds': sent['seconds'],
+              'warming': int(found.group(2)) if found else 0,
               'send_rate': sent['sent'] / sent['seconds'], 'published': published,
               'throughput': published / sent['seconds'],
               'dropped': found.group(3) if found else '?',
@@ -160,6 +206,12 @@ def report(label: str, r: dict, seconds: float, every: float) -> None:
         print(f'{"":<16} bag: {r["bag"]}', flush=True)
 
 
+def _taken(r: dict) -> int:
+    """Return the messages a node run took from its subscription: published, warming, dropped."""
+    dropped = {} if r['dropped'] in ('none', '?') else ast.literal_eval(r['dropped'])
+    return r['published'] + r['warming'] + sum(dropped.values())
+
+
 def _load() -> str:
     return ' '.join(Path('/proc/loadavg').read_text().split()[:3])
 
@@ -179,7 +231,12 @@ def main(argv: list[str] | None = None) -> int:
                         help='a parameter of this tree\'s node (repeatable)')
     parser.add_argument('--rounds', type=int, default=1,
                         help='repeat the runs, interleaved, this many times')
+    parser.add_argument('--role', choices=['take-only'], help=argparse.SUPPRESS)
+    parser.add_argument('--topic', help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.role == 'take-only':
+        role_take_only(args.topic)
+        return 0
     print(f'{os.cpu_count()} CPUs, load average before: {_load()}; flood {args.seconds:g} s, '
           f'recording {"off" if args.no_record else "on"}', flush=True)
     results: dict[str, list[dict]] = {label: [] for label in args.runs}
@@ -197,6 +254,12 @@ def main(argv: list[str] | None = None) -> int:
                 results[label].append(r)
                 report(label, r, args.seconds, args.every)
     print(f'load average after: {_load()}')
+    if 'events' in results and 'take-only' in results:
+        taken = [_taken(r) / r['seconds'] for r in results['events']]
+        ceiling = [r['throughput'] for r in results['take-only']]
+        print('messages taken per second: the bounded node (processed or dropped) '
+              + ', '.join(f'{t:.0f}' for t in taken) + '; a callback that only counts '
+              + ', '.join(f'{c:.0f}' for c in ceiling))
     if 'events' in results:
         for other in ('single_threaded', 'events-before'):
             if other not in results:
