@@ -113,7 +113,8 @@ def role_take_only(topic: str) -> None:
 
 
 def run(label: str, code: Path, executor: str, seconds: float, every: float,
-        workdir: Path, record: bool, parameters: tuple[str, ...] = ()) -> dict:
+        workdir: Path, record: bool, parameters: tuple[str, ...] = (), rate: float = 0.0
+        ) -> dict:
     """One flood of ``seconds`` on the node of ``code`` (``-p`` ``parameters``); its figures."""
     topic = f'/overload_{os.getpid()}/joint_states'
     bag = workdir / f'{label}_bag'
@@ -130,7 +131,7 @@ def run(label: str, code: Path, executor: str, seconds: float, every: float,
     node = subprocess.Popen(args, env=_env(code), cwd=code, stdout=log,
                             stderr=subprocess.STDOUT)
     flood = subprocess.Popen([sys.executable, str(FLOOD), '--topic', topic,
-                              '--seconds', str(seconds)], env=_env(REPO),
+                              '--seconds', str(seconds), '--rate', str(rate)], env=_env(REPO),
                              stdout=subprocess.PIPE, text=True)
     samples = []
     try:
@@ -229,6 +230,8 @@ def main(argv: list[str] | None = None) -> int:
                         help='executor[-before] of each run, in order')
     parser.add_argument('--parameter', '-p', action='append', default=[], metavar='NAME:=VALUE',
                         help='a parameter of this tree\'s node (repeatable)')
+    parser.add_argument('--rate', type=float, default=0.0,
+                        help='flood rate [msg/s] (default: as fast as the flood can publish)')
     parser.add_argument('--rounds', type=int, default=1,
                         help='repeat the runs, interleaved, this many times')
     parser.add_argument('--role', choices=['take-only'], help=argparse.SUPPRESS)
@@ -237,7 +240,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.role == 'take-only':
         role_take_only(args.topic)
         return 0
-    print(f'{os.cpu_count()} CPUs, load average before: {_load()}; flood {args.seconds:g} s, '
+    print(f'{os.cpu_count()} CPUs, load average before: {_load()}; flood {args.seconds:g} s'
+          f' at {f"{args.rate:g} msg/s" if args.rate else "the rate it can"}, '
           f'recording {"off" if args.no_record else "on"}', flush=True)
     results: dict[str, list[dict]] = {label: [] for label in args.runs}
     with tempfile.TemporaryDirectory() as tmp:
@@ -250,7 +254,8 @@ def main(argv: list[str] | None = None) -> int:
                 code = before if label.endswith('-before') else REPO
                 r = run(f'{label}_{round_}', code, label.split('-')[0], args.seconds,
                         args.every, work, not args.no_record,
-                        () if label.endswith('-before') else tuple(args.parameter))
+                        () if label.endswith('-before') else tuple(args.parameter),
+                        args.rate)
                 results[label].append(r)
                 report(label, r, args.seconds, args.every)
     print(f'load average after: {_load()}')

@@ -5,6 +5,7 @@ Run as a program (its own process, its own rclpy), by the overload test and
 ``benchmarks/bench_overload.py``::
 
     python test/flood.py --topic /x/joint_states --seconds 60     # or --count N
+    python test/flood.py --topic /x/joint_states --seconds 60 --rate 25000   # paced
 
 It waits for a subscriber, then publishes pre-serialized messages of the
 PRR's joints (the stamps patched in, 1 ms apart, so that they increase), every
@@ -55,6 +56,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--seconds', type=float, default=0.0, help='flood duration (or --count)')
     parser.add_argument('--count', type=int, default=0, help='messages to send (or --seconds)')
     parser.add_argument('--depth', type=int, default=1000, help='publisher history depth')
+    parser.add_argument('--rate', type=float, default=0.0,
+                        help='messages per second at most (default: as fast as it can)')
     args = parser.parse_args(argv)
     import rclpy
     from rclpy.qos import QoSProfile
@@ -77,8 +80,12 @@ def main(argv: list[str] | None = None) -> int:
     end = start + args.seconds if args.seconds else math.inf
     limit = args.count or sys.maxsize
     while sent < limit:
-        if sent % 1024 == 0 and time.monotonic() >= end:
-            break
+        if sent % 64 == 0:
+            now = time.monotonic()
+            if now >= end:
+                break
+            if args.rate and sent > (now - start) * args.rate:   # ahead: wait for the pace
+                time.sleep(sent / args.rate - (now - start))
         stamp = T0_NS + sent * STEP_NS
         if sent % 10 == 9:
             data = bad[bad_sent % 2]
