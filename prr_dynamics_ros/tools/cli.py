@@ -87,6 +87,12 @@ def warner(prog: str) -> Callable[[str], None]:
     return warn
 
 
+def check_output_directory(option: str, path: Path | None, error: type[Exception]) -> None:
+    """Raise ``error`` if ``path`` (the file of ``option``) is given in a missing directory."""
+    if path is not None and not path.parent.is_dir():
+        raise error(f'{option} {str(path)!r}: directory {str(path.parent)!r} does not exist')
+
+
 def report_error(prog: str, error: Exception) -> int:
     """
     Print ``error`` as the tool's one error line; return its exit code.

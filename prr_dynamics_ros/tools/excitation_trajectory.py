@@ -36,8 +36,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .cli import (add_robot_arguments, report_stop, robot_from_arguments, Staged, stop_signals,
-                  write_outputs)
+from .cli import (add_robot_arguments, check_output_directory, report_stop,
+                  robot_from_arguments, Staged, stop_signals, write_outputs)
 from ..core.errors import ConfigError, ExcitationError
 from ..core.identification import excitation
 from ..core.identification.excitation import Bounds, ExcitationProblem
@@ -267,9 +267,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     def work(staged: Staged) -> None:
         model = robot_from_arguments(args)
         problem, rows = plan(args, model)
-        if args.output is not None and not args.output.parent.is_dir():
-            raise ConfigError(f'--output {str(args.output)!r}: directory '
-                              f'{str(args.output.parent)!r} does not exist')
+        check_output_directory('--output', args.output, ConfigError)
         began = time.monotonic()
         result = excitation.optimise(problem, args.seed, args.starts, args.iterations,
                                      args.max_time)

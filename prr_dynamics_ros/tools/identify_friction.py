@@ -27,7 +27,8 @@ from typing import Any, Callable, Mapping, Sequence
 
 import yaml
 
-from .cli import add_robot_arguments, robot_from_arguments, Staged, warner, write_outputs
+from .cli import (add_robot_arguments, check_output_directory, robot_from_arguments, Staged,
+                  warner, write_outputs)
 from .effort_data import add_effort_bag_arguments, load_effort
 from ..core.identification.friction import fit_friction_windows, FrictionFit, WINDOW
 from ..core.errors import ConfigError
@@ -169,9 +170,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ConfigError(f'--window must be > 0, got {args.window:g}')
         model = robot_from_arguments(args)
         parameters = robot_parameters(args) if args.output is not None else {}
-        if args.output is not None and not args.output.parent.is_dir():
-            raise BagError(f'--output {str(args.output)!r}: directory '
-                           f'{str(args.output.parent)!r} does not exist')
+        check_output_directory('--output', args.output, BagError)
         fits = identify(args.bag, args.topic, model, args.effort_kind, args.offset,
                         args.min_speed, args.window, args.held_effort, warner(PROG))
         units = [force_unit(joint.type) for joint in model.chain.joints]

@@ -29,7 +29,8 @@ from typing import Any, Mapping, Sequence
 
 import yaml
 
-from .cli import add_robot_arguments, robot_from_arguments, Staged, write_outputs
+from .cli import (add_robot_arguments, check_output_directory, robot_from_arguments, Staged,
+                  write_outputs)
 from .effort_data import add_effort_bag_arguments, load_effort
 from .identify_friction import nest, robot_parameters
 from ..core.errors import ConfigError, IdentificationError
@@ -111,9 +112,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         model = robot_from_arguments(args)
         current = current_payload(args)
         parameters = robot_parameters(args) if args.output is not None else {}
-        if args.output is not None and not args.output.parent.is_dir():
-            raise BagError(f'--output {str(args.output)!r}: directory '
-                           f'{str(args.output.parent)!r} does not exist')
+        check_output_directory('--output', args.output, BagError)
         fit = identify(args.bag, args.topic, model, current, args.effort_kind, args.window,
                        args.step)
         print(fit.describe())
