@@ -118,10 +118,11 @@ def run(label: str, code: Path, executor: str, seconds: float, every: float,
     """One flood of ``seconds`` on the node of ``code`` (``-p`` ``parameters``); its figures."""
     topic = f'/overload_{os.getpid()}/joint_states'
     bag = workdir / f'{label}_bag'
-    args = [sys.executable, '-m', 'prr_dynamics_ros.ros.node', '--ros-args',
-            '-r', f'joint_states:={topic}', '-p', f'executor:={executor}']
     if executor == 'take':
         args, record = [sys.executable, __file__, '--role', 'take-only', '--topic', topic], False
+    else:
+        args = [sys.executable, '-m', 'prr_dynamics_ros.ros.node', '--ros-args',
+                '-r', f'joint_states:={topic}', '-p', f'executor:={executor}']
     if record:
         args += ['-p', f'record_bag:={bag}']
     for parameter in parameters:

@@ -32,7 +32,7 @@ from prr_dynamics_ros.core.robot.prr import report_trajectory
 T0_NS = 1_700_000_000_000_000_000
 #: 1 kHz samples.
 DT_NS = 1_000_000
-#: Seconds before :meth:`Peer.call` sends an unanswered request again.
+#: Seconds before :func:`call` sends an unanswered service request again.
 RESEND = 3.0
 TERMS = ('torque', 'inertia', 'coriolis', 'gravity')
 #: The reference robot's parameters in the source tree.
