@@ -157,6 +157,8 @@ def test_write_failure_stops_the_recording_not_the_node(colcon_install, context,
     # each sample is its input and five outputs at least
     peer.spin_until(lambda: flushed() >= 5 * 300, 30.0, 'a flush of the first 300 samples')
     peer.send_samples(ks[300:], NAMES)
+    # sqlite3 writes at its next commit (each second): the failure may come after the samples
+    _wait_for(lambda: '[ERROR]' in node.output(), 30, 'the recording to fail')
     errors = [line for line in node.output().splitlines() if '[ERROR]' in line]
     assert len(errors) == 1, node.output()
     failure = 'File too large' if storage == 'mcap' else 'disk I/O error'   # sqlite's EFBIG
