@@ -28,7 +28,8 @@
   <exec_depend>python3-sympy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
-  <!-- rosbags (bag reading and writing) comes from PyPI: pip install rosbags -->
+  <!-- rosbags (bag reading and writing) comes from PyPI: pip install rosbags; with
+       ruamel.yaml.clib, its metadata.yaml is written by the C emitter (faster) -->
   <!-- pyarrow (Parquet output) comes from PyPI: pip install pyarrow; optional for clusters:
        pip install "dask[distributed]" (process_bag with a Dask scheduler) -->
   <!-- A C compiler (cc: gcc or clang, as any ROS workspace builds with; optional) compiles

@@ -236,10 +236,12 @@ class RobotModel:
         Pinocchio's LOCAL_WORLD_ALIGNED) or of the link frame (``'local'``,
         Pinocchio's LOCAL).  :func:`.dynamics.kinematics.geometric_jacobian`.
         """
-        if (frame == 'local' and link in (None, self.dof) and np.shape(q) == (self.dof,)
-                and not np.any(point)):  # one sample at the tip: the traced kernel
-            values = self.tip_jacobian_values(np.asarray(q, dtype=float).tolist())
-            return np.array(values).reshape(6, self.dof)
+        if frame == 'local' and link in (None, self.dof) and not np.any(point):
+            (q,), single = self._motion('jacobian', q)   # at the tip: the traced kernel
+            if single:
+                return np.array(self.tip_jacobian_values(q[0].tolist())).reshape(6, self.dof)
+            values = self._evaluation('tip_jacobian').batch([q])
+            return np.ascontiguousarray(values).reshape(-1, 6, self.dof)
         jacobian = geometric_jacobian(self.chain, q, link, point)
         if frame == 'world':
             return jacobian
