@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import fnmatch
 import os
 import signal
 import subprocess
@@ -46,16 +47,47 @@ class ColconInstall:
         return self.lib / name
 
 
+def source_files(root: Path, use_git: bool = True) -> list[str]:
+    """
+    Return the source files below ``root``, relative (``/``-separated) and sorted.
+
+    In a git checkout, git's list: the tracked files and the untracked ones
+    it does not ignore.  Elsewhere (a release tarball, a copied tree, or no
+    git), every file but ``.git`` and what the top-level ``.gitignore`` names
+    (its lines are names or globs, of directories when they end with ``/``).
+    """
+    if use_git and (root / '.git').exists():
+        try:
+            listed = subprocess.run(['git', 'ls-files', '-co', '--exclude-standard', '-z'],
+                                    cwd=root, check=True, capture_output=True).stdout
+        except (OSError, subprocess.CalledProcessError):
+            pass
+        else:
+            return sorted(name for name in listed.decode().split('\0')
+                          if name and (root / name).is_file())
+    ignore = root / '.gitignore'
+    patterns = [line.strip() for line in (ignore.read_text().splitlines()
+                                          if ignore.is_file() else ())
+                if line.strip() and not line.startswith('#')]
+
+    def ignored(name: str, directory: bool) -> bool:
+        return any(fnmatch.fnmatch(name, pattern.rstrip('/')) for pattern in patterns
+                   if directory or not pattern.endswith('/'))
+
+    names = []
+    for directory, subdirectories, files in os.walk(root):
+        subdirectories[:] = [d for d in subdirectories if d != '.git' and not ignored(d, True)]
+        names += [(Path(directory) / name).relative_to(root).as_posix() for name in files
+                  if not ignored(name, False)]
+    return sorted(names)
+
+
 def _copy_sources(destination: Path) -> None:
-    """Copy the tracked (and untracked, not ignored) files of the repository."""
-    files = subprocess.run(['git', 'ls-files', '-co', '--exclude-standard', '-z'], cwd=REPO,
-                           check=True, capture_output=True).stdout.decode().split('\0')
-    for name in filter(None, files):
-        source = REPO / name
-        if source.is_file():
-            target = destination / name
-            target.parent.mkdir(parents=True, exist_ok=True)
-            target.write_bytes(source.read_bytes())
+    """Copy the repository's source files (:func:`source_files`)."""
+    for name in source_files(REPO):
+        target = destination / name
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_bytes((REPO / name).read_bytes())
 
 
 #: The path variables a sourced workspace sets, cleared of other installs of the package.

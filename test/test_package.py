@@ -97,3 +97,23 @@ def test_dynamics_table_rejects_a_bad_config(tmp_path, colcon_install):
                              str(bad)], env=colcon_install.env, capture_output=True, text=True)
     assert result.returncode == 2
     assert result.stderr.strip() == "dynamics_table: error: missing parameter 'gravity'"
+
+
+def test_the_test_workspace_copies_a_source_tree_without_git(tmp_path):
+    """A release tarball has no .git: its files, without what .gitignore names, are copied."""
+    from conftest import source_files
+    for name in ('package.xml', 'prr_dynamics_ros/core/model.py', 'doc/node.md', '.gitignore',
+                 '.venv/bin/python', 'build/prr_dynamics_ros/x', 'install/setup.bash',
+                 'log/latest', 'output/demo/a.png', 'test/__pycache__/t.cpython-311.pyc',
+                 'prr_dynamics_ros.egg-info/PKG-INFO', '.pytest_cache/v', 'stale.pyc',
+                 'doc/build/kept.md'):
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text('x')
+    (tmp_path / '.gitignore').write_text((REPO / '.gitignore').read_text())
+    assert source_files(tmp_path) == ['.gitignore', 'doc/node.md', 'package.xml',
+                                      'prr_dynamics_ros/core/model.py']
+    listed = subprocess.run(['git', 'ls-files', '-co', '--exclude-standard'], cwd=REPO,
+                            capture_output=True, text=True)
+    if listed.returncode == 0:   # a git checkout: the walk lists what git lists
+        walked = source_files(REPO, use_git=False)
+        assert walked == sorted(n for n in listed.stdout.splitlines() if (REPO / n).is_file())
