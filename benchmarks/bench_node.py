@@ -37,6 +37,7 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))   # run by hand too, not only by make (PYTHONPATH)
 INPUT = '/bench/joint_states'
 NODE = 'bench_node'
 OUTPUTS = [f'/{NODE}/{t}' for t in ('torque', 'inertia', 'coriolis', 'gravity', 'mass_matrix')]

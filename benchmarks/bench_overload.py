@@ -44,6 +44,7 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))   # run by hand too, not only by make (PYTHONPATH)
 FLOOD = REPO / 'test' / 'flood.py'
 SUMMARY = re.compile(r'(\d+) samples published, (\d+) warming up, dropped: (.*), restarts')
 TAKEN = re.compile(r'taken (\d+) in')

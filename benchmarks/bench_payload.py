@@ -30,6 +30,7 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))   # run by hand too, not only by make (PYTHONPATH)
 sys.path.insert(0, str(REPO / 'test'))
 INPUT = '/bench/joint_states'
 NODE = 'bench_payload'

@@ -33,6 +33,7 @@ from pathlib import Path
 from common import machine
 
 REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))   # run by hand too, not only by make (PYTHONPATH)
 TOPIC = '/bench_recording/joint_states'
 KINDS = {'flushed every 1 s': {}, 'baseline: public rosbags writer':
          {'PRR_DYNAMICS_FAST_BAGS': '0'}}

@@ -471,3 +471,34 @@ def test_each_check_reports_a_planted_error_and_no_good_reference(tmp_path):
     assert 'no_such_export' in run_block(blocks[0].text)
     assert run_block(blocks[1].text).startswith('exit 3')
     assert run_block(f'import os, prr_dynamics_ros; assert os.getcwd() == {str(REPO)!r}') is None
+
+
+#: Runs a benchmark's module (not its main) as ``python benchmarks/X.py`` would, then
+#: imports the package: the copy found must be this repository's.
+_BENCHMARK_FINDS_THE_PACKAGE = """
+import importlib, runpy, sys
+runpy.run_path(sys.argv[1], run_name='not_main')
+try:
+    print(importlib.import_module('prr_dynamics_ros').__file__)
+except ImportError as error:
+    print(repr(error))
+"""
+
+
+def test_benchmarks_run_by_hand_find_the_package(tmp_path):
+    """``python benchmarks/bench_X.py``, as doc/performance.md gives it: outside ``make``."""
+    env = {k: v for k, v in os.environ.items() if k != 'PYTHONPATH'}
+    scripts = sorted((REPO / 'benchmarks').glob('bench_*.py'))
+    runs = {script.name: subprocess.Popen(
+        # sys.path[0] is the script's directory, as for ``python script``
+        [sys.executable, '-c', f'import sys; sys.path[0] = {str(script.parent)!r}\n'
+         + _BENCHMARK_FINDS_THE_PACKAGE, str(script)],
+        cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for script in scripts}
+    found = {}
+    for name, run in runs.items():
+        out, err = run.communicate(timeout=300)
+        found[name] = out.strip() if run.returncode == 0 else err.strip().splitlines()[-1]
+    wrong = {name: where for name, where in found.items()
+             if where != str(REPO / 'prr_dynamics_ros' / '__init__.py')}
+    assert not wrong, wrong
