@@ -554,7 +554,8 @@ def test_compiled_effort_step_equals_the_python_forms(monkeypatch, observer):
             assert got[:n] == expected
         else:
             np.testing.assert_array_equal(got[:n], np.array(terms[0]) - measured)
-        np.testing.assert_allclose(got[n:], contact_wrench(jacobian, got[:n], 1e-3),
+        assert got[n + 6:] == [0.0] * (n + 1)   # no detector: no flag, none over
+        np.testing.assert_allclose(got[n:n + 6], contact_wrench(jacobian, got[:n], 1e-3),
                                    rtol=1e-9, atol=1e-9)
         t = t_next
 
@@ -587,5 +588,44 @@ def test_the_live_effort_stage_is_the_same_compiled(monkeypatch, method):
         fast = stages['1'].update(stamp, q.tolist(), qd.tolist(), terms, mass, effort)
         slow = stages['0'].update(stamp, q.tolist(), qd.tolist(), terms, mass, effort)
         assert fast == slow
-        assert stages['1'].colliding == stages['0'].colliding
+        assert stages['1'].colliding is stages['0'].colliding
+        assert stages['1'].over == stages['0'].over
+        assert stages['1'].filtered == stages['0'].filtered
         np.testing.assert_allclose(stages['1'].wrench, stages['0'].wrench, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize('filter_', [0.005, 0.0])
+def test_compiled_collision_detector_equals_the_python_one(monkeypatch, filter_):
+    # CollisionDetector.update's flags, joints over and filtered τ_ext, to the bit, in the
+    # effort step: through rises and clears (exact periods, on the persistences' bounds, and
+    # jittered ones), unwatched joints, restarts at gaps and resets.
+    from prr_dynamics_ros.core.effort.collision import CollisionDetector
+
+    monkeypatch.setenv(compiled.COMPILE_ENV, '1')
+    n = 7
+    detector = CollisionDetector([2.0, 0.0, 1.5, 3.0, 2.5, 0.0, 1.0], n, filter=filter_,
+                                 duration=0.004, hold=0.02, settle=0.05, max_gap=0.1)
+    step = compiled.effort_step(n)
+    step.watch(*detector.settings_ns())
+    assert step.filtered == []
+    rng = np.random.default_rng(31)
+    stamp, flags, over = 10**9, [], set()
+    for k in range(6000):
+        period = 1_000_000 if (k // 500) % 2 else int(rng.integers(800_000, 1_200_000))
+        stamp += period + (150_000_000 if k % 1700 == 999 else 0)   # exact 1 ms, or jitter
+        if k % 2500 == 1234:
+            detector.reset()
+            step.restart_collision()
+        push = 4.0 if (k // 300) % 3 == 2 else 0.0
+        tau = (rng.normal(0.0, 0.8, n) + push * rng.uniform(0.5, 1.5, n)).tolist()
+        step.inputs[:] = [0.0] * (n * n + 5 * n) + tau + [0.0] * (6 * n)   # direct: τ − 0
+        got = step(1e-3, k == 0, False, 50.0, 1e-3, stamp)
+        assert got[:n] == tau
+        flag = detector.update(stamp, tau)
+        assert got[n + 6] == float(flag)
+        assert [i for i in range(n) if got[n + 7 + i]] == detector.over
+        assert step.filtered == detector.filtered
+        flags.append(flag)
+        over.update(detector.over)
+    changes = np.count_nonzero(np.diff(np.array(flags, dtype=int)))
+    assert changes >= 8 and 0.1 < np.mean(flags) < 0.9 and over == {0, 2, 3, 4, 6}

@@ -119,7 +119,7 @@ class EffortOutputs:
             names = stage.model.joint_names
             if stage.colliding:
                 self.collisions += 1
-                filtered = stage.detector.filtered
+                filtered = stage.filtered
                 self.warn('collision at ' + ', '.join(
                     f'{names[i]} (|τ_ext| {abs(filtered[i]):.3g} > {stage.thresholds[i]:.3g})'
                     for i in stage.over) + f' at stamp {sec}.{nanosec:09d} s')

@@ -179,31 +179,66 @@ class EffortStep:
 
     τ_ext by the momentum observer (the same operations, in the same order, as
     :class:`..effort.observer.MomentumObserver`, so the same results to the
-    bit) or the direct residual, then the tip wrench w = (J Jᵀ + λ² 1)⁻¹ J τ_ext.
-    :meth:`inputs` is the buffer of one sample's inputs (B row-major, q̇,
-    τ_measured, the Coriolis, gravity and friction terms, τ, then J row-major:
-    n² + 6n + 6n floats), filled by the caller; calling returns τ_ext (n) then
-    the wrench (6).  :meth:`reset` restarts the observer.
+    bit) or the direct residual, then the tip wrench w = (J Jᵀ + λ² 1)⁻¹ J τ_ext,
+    then, once :meth:`watch` has set its thresholds, the collision detector's
+    update (:meth:`..effort.collision.CollisionDetector.update`'s operations in
+    its order: the same flags and filtered τ_ext, to the bit).  :attr:`inputs`
+    is the buffer of one sample's inputs (B row-major, q̇, τ_measured, the
+    Coriolis, gravity and friction terms, τ, then J row-major: n² + 6n + 6n
+    floats), filled by the caller; calling returns τ_ext (n), the wrench (6),
+    the collision flag (1: raised) and, per joint, whether it is over its
+    threshold (n; 0 while not watching).
     """
 
     def __init__(self, library: ctypes.CDLL, n: int) -> None:
         self._step = library.effort_step
         self._step.argtypes = (ctypes.c_int64, ctypes.c_void_p, ctypes.c_void_p,
                                ctypes.c_double, ctypes.c_int, ctypes.c_int, ctypes.c_double,
-                               ctypes.c_double, ctypes.c_void_p)
+                               ctypes.c_double, ctypes.c_void_p, ctypes.c_int64,
+                               ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int)
         self._step.restype = None
         self.n = n
-        self._state = (ctypes.c_double * (n * n + 3 * n))()
+        self._state = (ctypes.c_double * (n * n + 4 * n))()
         self.inputs = (ctypes.c_double * (n * n + 12 * n))()
-        self._out = (ctypes.c_double * (n + 6))()
-        self._addresses = (ctypes.addressof(self._state), ctypes.addressof(self.inputs),
-                           ctypes.addressof(self._out))
+        self._out = (ctypes.c_double * (2 * n + 7))()
+        self._clock = (ctypes.c_int64 * (5 + n))()
+        self._settings = (ctypes.c_double * (5 + n))()
+        self._watching = False
+        self._addresses = tuple(ctypes.addressof(a) for a in (
+            self._state, self.inputs, self._out, self._clock, self._settings))
+        self.restart_collision()
 
-    def __call__(self, h: float, first: bool, observer: bool, gain: float,
-                 damping: float) -> list[float]:
-        """Run one sample of :attr:`inputs` over ``h`` [s] (``first``: no history); τ_ext, w."""
-        state, inputs, out = self._addresses
-        self._step(self.n, state, inputs, h, first, observer, gain, damping, out)
+    def watch(self, limits: Sequence[float], filter: float, settle_ns: int, duration_ns: int,
+              hold_ns: int, max_gap_ns: float) -> None:
+        """
+        Run the collision detector from the next sample on, with these settings (restarted).
+
+        ``limits``: per joint [N or N·m], ``inf`` for a joint not watched;
+        ``filter``: the low-pass time constant [s] (0: none); the arming
+        delay, the persistences and the gap that restarts it [ns], below 2⁵³.
+        """
+        self._settings[:] = [filter, max_gap_ns, settle_ns, duration_ns, hold_ns, *limits]
+        self._watching = True
+        self.restart_collision()
+
+    def restart_collision(self) -> None:
+        """Restart the detector: the filter from the next τ_ext, the flag cleared."""
+        self._clock[:] = [0, 0, 0, -1, 0] + [-1] * self.n
+        self._updated = False
+
+    @property
+    def filtered(self) -> list[float]:
+        """Return the detector's filtered τ_ext at the last sample (n floats; [] before one)."""
+        n = self.n
+        return self._state[n * n + 3 * n:] if self._updated else []
+
+    def __call__(self, h: float, first: bool, observer: bool, gain: float, damping: float,
+                 stamp_ns: int = 0) -> list[float]:
+        """Run one sample of :attr:`inputs` over ``h`` [s] at ``stamp_ns`` (``first``: no past)."""
+        state, inputs, out, clock, settings = self._addresses
+        self._step(self.n, state, inputs, h, first, observer, gain, damping, out, stamp_ns,
+                   clock, settings, self._watching)
+        self._updated = self._watching
         return self._out[:]
 
 
@@ -351,15 +386,82 @@ def kalman_step(n: int) -> KalmanStep | None:
 #: The live effort step (:class:`EffortStep`): the momentum observer's update of
 #: :class:`..effort.observer.MomentumObserver` (its operations, in its order) or the direct
 #: residual, then the tip wrench of :func:`..effort.external.contact_wrench` by a Cholesky
-#: solve of (J Jᵀ + λ² 1) w = J τ_ext.
+#: solve of (J Jᵀ + λ² 1) w = J τ_ext, then the collision detector's update.
 EFFORT = '''/* The live effort step, generated by prr_dynamics_ros.core.codegen.compiled. */
 #include <math.h>
 #include <stdint.h>
 
+/* The collision detector's update of one sample (CollisionDetector.update: its
+   operations, in its order).  clock: has_last, last, armed, quiet, colliding, then since
+   (n) [ns; -1: not over]; settings: filter [s], max_gap, settle, duration, hold [ns],
+   then the limits (n); y: the filtered tau_ext (n).  Writes the flag, then per joint
+   whether it is over (n). */
+static void collision_step(int64_t n, int64_t *clock, const double *settings, double *y,
+                           const double *tau, int64_t stamp, double *out)
+{
+    const double filter = settings[0], max_gap = settings[1], *limits = settings + 5;
+    const int64_t settle = (int64_t)settings[2], duration = (int64_t)settings[3];
+    const int64_t hold = (int64_t)settings[4];
+    int64_t *since = clock + 5;
+    if (clock[0] && (double)(stamp - clock[1]) > max_gap) {
+        clock[0] = 0;
+        clock[3] = -1;
+        clock[4] = 0;
+        for (int64_t i = 0; i < n; i++) {
+            since[i] = -1;
+        }
+    }
+    if (!clock[0]) {
+        clock[2] = stamp + settle;
+        for (int64_t i = 0; i < n; i++) {
+            y[i] = tau[i];
+        }
+    } else if (filter > 0.0) {
+        const double a = exp((double)(clock[1] - stamp) * 1e-9 / filter);
+        for (int64_t i = 0; i < n; i++) {
+            y[i] = a * y[i] + (1.0 - a) * tau[i];
+        }
+    } else {
+        for (int64_t i = 0; i < n; i++) {
+            y[i] = tau[i];
+        }
+    }
+    clock[0] = 1;
+    clock[1] = stamp;
+    const int armed = stamp >= clock[2];
+    int any = 0, rise = 0;
+    for (int64_t i = 0; i < n; i++) {
+        const int over = armed && fabs(y[i]) > limits[i];
+        out[1 + i] = over;
+        if (over) {
+            any = 1;
+            if (since[i] < 0) {
+                since[i] = stamp;
+            }
+            rise = rise || stamp - since[i] >= duration;
+        } else {
+            since[i] = -1;
+        }
+    }
+    if (any) {
+        clock[3] = -1;
+    } else if (clock[3] < 0) {
+        clock[3] = stamp;
+    }
+    if (rise) {
+        clock[4] = 1;
+    } else if (clock[4] && !any && stamp - clock[3] >= hold) {
+        clock[4] = 0;
+    }
+    out[0] = (double)clock[4];
+}
+
 /* in: B (n*n), qd, tau_measured, coriolis, gravity, friction, torque (n each), J (6*n).
-   state: e, B_old (n*n), qd_old, residual_old.  out: tau_ext (n), wrench (6). */
+   state: e, B_old (n*n), qd_old, residual_old, y (the collision filter's).
+   out: tau_ext (n), wrench (6), collision flag (1), over (n).  watch: run the detector. */
 void effort_step(int64_t n, double *state, const double *in, double h, int first,
-                 int observer, double gain, double damping, double *out)
+                 int observer, double gain, double damping, double *out, int64_t stamp,
+                 int64_t *clock, const double *settings, int watch)
 {
     const double *mass = in, *qd = in + n * n, *measured = qd + n, *coriolis = measured + n;
     const double *gravity = coriolis + n, *friction = gravity + n, *torque = friction + n;
@@ -437,6 +539,9 @@ void effort_step(int64_t n, double *state, const double *in, double h, int first
         }
         b[r] = sum / a[r * 6 + r];
         out[n + r] = b[r];
+    }
+    if (watch) {
+        collision_step(n, clock, settings, state + n * n + 3 * n, out, stamp, out + n + 6);
     }
 }
 '''

@@ -108,6 +108,17 @@ class CollisionDetector:
         self._until = np.iinfo(np.int64).max   # armed up to this stamp [ns] (push's end_ns)
         self.reset()
 
+    def settings_ns(self) -> tuple[list[float], float, int, int, int, float]:
+        """
+        Return the settings as :meth:`update` uses them, for a compiled form of it.
+
+        (limits per joint [N or N·m; ``inf``: not watched], ``filter`` [s],
+        ``settle``, ``duration``, ``hold`` [ns], ``max_gap`` [ns]):
+        :meth:`..codegen.compiled.EffortStep.watch`'s arguments.
+        """
+        return (list(self._limits), self.filter, self._settle_ns, self._duration_ns,
+                self._hold_ns, self._max_gap_ns)
+
     def reset(self) -> None:
         """Restart: the filter from the next τ_ext, the flag cleared, armed after ``settle``."""
         self._last: int | None = None       # stamp [ns] of the previous sample

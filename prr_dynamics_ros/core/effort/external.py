@@ -118,9 +118,10 @@ class ExternalTorqueStage:
     collision detection), with ``collision`` the other keywords of
     :class:`CollisionDetector` (``filter``, ``duration``, ``hold`` [s]);
     ``damping``: λ of :func:`contact_wrench`.  Raises ValueError for a bad
-    setting.  The observer's update and the wrench run in one compiled call
-    where a C compiler is installed (:func:`..codegen.compiled.effort_step`,
-    the observer's results to the bit), else as Python floats and numpy.
+    setting.  The observer's update, the wrench and the collision detector's
+    update run in one compiled call where a C compiler is installed
+    (:func:`..codegen.compiled.effort_step`: the observer's results and the
+    flags to the bit), else as Python floats and numpy.
     """
 
     def __init__(self, model: Any, kind: str = 'total', method: str = DEFAULT_METHOD,
@@ -140,6 +141,8 @@ class ExternalTorqueStage:
         self.detector = (CollisionDetector(self.thresholds, model.dof,
                                            **{'max_gap': math.inf, **collision})
                          if self.thresholds else None)
+        if self.detector is not None and self._step is not None:
+            self._step.watch(*self.detector.settings_ns())   # the step runs the detector
         #: The collision flag at the last sample, and the joints over their threshold there.
         self.colliding = False
         self.over: list[int] = []
@@ -150,8 +153,15 @@ class ExternalTorqueStage:
 
     @property
     def compiled(self) -> bool:
-        """Tell whether the observer and the wrench run as compiled C, not as Python and numpy."""
+        """Tell whether the observer, the wrench and the collision detector run compiled."""
         return self._step is not None
+
+    @property
+    def filtered(self) -> list[float]:
+        """Return the detector's filtered τ_ext at the last sample ([]: none, or no detector)."""
+        if self.detector is None:
+            return []
+        return self._step.filtered if self._step is not None else self.detector.filtered
 
     def reset(self) -> None:
         """Forget the observer's history (after a gap, or a sample without effort)."""
@@ -160,6 +170,8 @@ class ExternalTorqueStage:
         self._t = None
         if self.detector is not None:
             self.detector.reset()
+            if self._step is not None:
+                self._step.restart_collision()
             self.colliding, self.over = False, []
 
     def update(self, stamp_ns: int, q: Sequence[float], qd: Sequence[float],
@@ -191,9 +203,13 @@ class ExternalTorqueStage:
                               *self.model.tip_jacobian_values(q)]
             first = self._t is None
             out = step(0.0 if first else t - self._t, first, self._observer is not None,
-                       self.gain, self.damping)
+                       self.gain, self.damping, stamp_ns)
             n = self.model.dof
-            tau, self.wrench = out[:n], out[n:]
+            tau, self.wrench = out[:n], out[n:n + 6]
+            if self.detector is not None:
+                over = out[n + 7:]
+                self.colliding = out[n + 6] == 1.0
+                self.over = [i for i, value in enumerate(over) if value] if any(over) else []
         else:
             if self._observer is None:
                 tau = [a - m for a, m in zip(terms['torque'], measured)]
@@ -202,11 +218,11 @@ class ExternalTorqueStage:
                                             gravity, terms['friction'])
             self.wrench = contact_wrench(self.model.jacobian(q, frame='local'), tau,
                                          self.damping).tolist()
+            detector = self.detector
+            if detector is not None:
+                self.colliding = detector.update(stamp_ns, tau)
+                self.over = detector.over
         self._t = t
-        detector = self.detector
-        if detector is not None:
-            self.colliding = detector.update(stamp_ns, tau)
-            self.over = detector.over
         return tau
 
 
