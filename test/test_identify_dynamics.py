@@ -342,4 +342,7 @@ def test_identify_dynamics_holdout_and_bad_input(panda_recordings, tmp_path, cap
     assert '--holdout must be between 0 and 1' in capsys.readouterr().err
     assert identify_dynamics.main([str(train), '--output', str(empty / 'x.yaml')]) == 2
     assert 'needs a URDF robot' in capsys.readouterr().err
+    assert _run(directory, train, '--urdf', nominal, '--output', empty / 'x.yaml',
+                '--json', empty / 'missing' / 'r.json') == 1
+    assert f"--json '{empty / 'missing' / 'r.json'}': directory" in capsys.readouterr().err
     assert list(empty.iterdir()) == []

@@ -25,7 +25,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .cli import add_robot_arguments, robot_from_arguments, Staged, warner, write_outputs
+from .cli import (add_robot_arguments, check_output_directory, robot_from_arguments, Staged,
+                  warner, write_outputs)
 from .effort_data import add_effort_bag_arguments, EffortData, load_effort
 from .figures import joint_panels
 from .bag_processing import add_collision_arguments, collision_options
@@ -184,10 +185,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     def work(staged: Staged) -> None:
         model = robot_from_arguments(args)
-        for target in (args.json, args.plot):
-            if target is not None and not target.parent.is_dir():
-                raise BagError(f'{str(target)!r}: directory {str(target.parent)!r} does not '
-                               'exist')
+        for option, target in (('--json', args.json), ('--plot', args.plot)):
+            check_output_directory(option, target, BagError)
         collision = collision_options(args, model.dof)
         detector = CollisionDetector(collision['collision_thresholds'], model.dof,
                                      collision['collision_filter'],

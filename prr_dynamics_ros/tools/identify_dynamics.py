@@ -43,7 +43,8 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import yaml
 
-from .cli import add_robot_arguments, robot_from_arguments, Staged, warner, write_outputs
+from .cli import (add_robot_arguments, check_output_directory, robot_from_arguments, Staged,
+                  warner, write_outputs)
 from .effort_data import EffortData, load_effort
 from .figures import joint_panels
 from .identify_friction import nest, robot_parameters
@@ -291,9 +292,9 @@ def identify(args: argparse.Namespace, staged: Staged) -> None:
     parameters = robot_parameters(args)
     text = _source_text(parameters)
     urdf_path = args.output_urdf or args.output.with_suffix('.urdf')
-    for target in (args.output, urdf_path, args.json, args.plot):
-        if target is not None and not target.parent.is_dir():
-            raise BagError(f'{str(target)!r}: directory {str(target.parent)!r} does not exist')
+    for option, target in (('--output', args.output), ('--output-urdf', urdf_path),
+                           ('--json', args.json), ('--plot', args.plot)):
+        check_output_directory(option, target, BagError)
     chain = _parsed(parameters, text)
     if chain.chain.joint_names != model.joint_names:
         raise ConfigError(f'the URDF\'s chain {chain.chain.joint_names} is not the robot\'s '

@@ -33,8 +33,8 @@ from ..io.parquet import ParquetSampleWriter
 from ..schema import (JOINT_STATES_BAG, MASS_MATRIX, OFFLINE_EFFORT_OUTPUTS, OUTPUT_NAMESPACE,
                       output_topic, published_terms, TERM_NAMES)
 from .bag_processing import add_processing_arguments, process, PROG, processing_options
-from .cli import (add_robot_arguments, report_error, report_stop, robot_from_arguments,
-                  Staged, stop_signals, warner)
+from .cli import (add_robot_arguments, check_output_directory, report_error, report_stop,
+                  robot_from_arguments, Staged, stop_signals, warner)
 
 PLOT_FORMATS = ('.png', '.pdf', '.svg')
 #: An absolute ROS namespace: '/', or '/'-separated names of letters, digits and '_'.
@@ -101,9 +101,7 @@ def _check_paths(args: argparse.Namespace) -> None:
             raise BagError(f'{label} {str(target)!r} would overwrite the input bag')
         if (target.exists() or target.is_symlink()) and not args.overwrite:
             raise BagError(f'{label} {str(target)!r} exists (use --overwrite to replace it)')
-        if not target.parent.is_dir():
-            raise BagError(f'{label} {str(target)!r}: directory {str(target.parent)!r} '
-                           'does not exist')
+        check_output_directory(label, target, BagError)
     names = [t.resolve() for _, t in targets if t is not None]
     if len(set(names)) != len(names):
         raise BagError('OUTPUT, --csv, --parquet and --plot must be different paths')

@@ -29,7 +29,7 @@ from rosbags.interfaces import ConnectionExtRosbag2
 
 from ..io.bag_writer import BagWriter, RecordingError
 from ..io.bags import BagError, open_reader, STORAGES
-from .cli import Staged, warner, write_outputs
+from .cli import check_output_directory, Staged, warner, write_outputs
 
 PROG = 'repair_bag'
 
@@ -63,9 +63,7 @@ def _check_paths(source: Path, output: Path, overwrite: bool) -> None:
         raise BagError(f'OUTPUT {str(output)!r} would overwrite the input bag')
     if (output.exists() or output.is_symlink()) and not overwrite:
         raise BagError(f'OUTPUT {str(output)!r} exists (use --overwrite to replace it)')
-    if not output.parent.is_dir():
-        raise BagError(f'OUTPUT {str(output)!r}: directory {str(output.parent)!r} does not '
-                       'exist')
+    check_output_directory('OUTPUT', output, BagError)
 
 
 @dataclass
